@@ -1,0 +1,64 @@
+"""Writing results safely: JSON with a schema header, atomic replaces, staged output folders."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from contextlib import contextmanager
+from pathlib import Path
+
+from .errors import InputError
+
+
+def dumps(obj) -> str:
+    return json.dumps(obj, indent=1, allow_nan=False, ensure_ascii=False)
+
+
+def write_json_atomic(path: Path, obj) -> None:
+    """Write JSON to a temp file beside `path`, then rename over it."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(dumps(obj) + "\n")
+        os.chmod(tmp, 0o644)  # mkstemp makes files private; results are meant to be shared
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def ensure_writable_dir(path: Path) -> Path:
+    """Create `path` if needed and prove we can write in it, or raise a one-line InputError."""
+    path = Path(path)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = tempfile.NamedTemporaryFile(dir=path, prefix=".write-test-", delete=True)
+        probe.close()
+    except OSError as exc:
+        reason = exc.strerror or str(exc)
+        raise InputError(f"cannot write to output folder {path}: {reason}") from None
+    return path
+
+
+@contextmanager
+def staged_output(final_dir: Path):
+    """Yield a hidden staging folder inside `final_dir`; on success move its files into place.
+
+    Nothing half-written ever appears under its final name: on error the stage is removed.
+    """
+    final_dir = ensure_writable_dir(Path(final_dir))
+    stage = Path(tempfile.mkdtemp(prefix=".partial-", dir=final_dir))
+    try:
+        yield stage
+        for item in sorted(stage.iterdir()):
+            target = final_dir / item.name
+            if target.is_dir() and not item.is_dir():
+                shutil.rmtree(target)
+            elif item.is_dir() and target.exists():
+                shutil.rmtree(target) if target.is_dir() else target.unlink()
+            os.replace(item, target)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)

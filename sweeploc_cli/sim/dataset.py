@@ -1,0 +1,77 @@
+"""A data set of simulated queries spread over a site, like the paper's test locations."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from ..artifacts import ensure_writable_dir, write_json_atomic
+from .clip import SimParams, simulate_clip
+
+DATASET_SCHEMA = "sweeploc.dataset"
+MIN_VISIBLE_LANDMARKS = 2  # a tester stands where logos can be seen: at least two in range
+
+
+def spread_positions(site, n: int, rng, clearance_m: float) -> np.ndarray:
+    """n standing points spread evenly over the accessible area (farthest-point sampling)."""
+    geometry = site.geometry
+    pool = geometry.random_accessible_points(rng, max(40 * n, 400), margin_m=clearance_m)
+    keep = [len(geometry.visible_landmarks(p)) >= MIN_VISIBLE_LANDMARKS for p in pool]
+    pool = pool[np.asarray(keep, bool)]
+    if len(pool) < n:
+        pool = geometry.random_accessible_points(rng, max(40 * n, 400), margin_m=clearance_m)
+    chosen = [int(rng.integers(len(pool)))]
+    nearest = np.linalg.norm(pool - pool[chosen[0]], axis=1)
+    while len(chosen) < n:
+        nxt = int(np.argmax(nearest))
+        chosen.append(nxt)
+        nearest = np.minimum(nearest, np.linalg.norm(pool - pool[nxt], axis=1))
+    return pool[chosen]
+
+
+def make_dataset(
+    site, out_dir: Path, queries: int, seed: int, base: SimParams, progress=None
+) -> dict:
+    """Simulate `queries` clips into out_dir/qNNN/ and list them in out_dir/dataset.json.
+
+    dataset.json is written last, so an interrupted run never looks like a finished data set.
+    """
+    base.validate()
+    out_dir = ensure_writable_dir(Path(out_dir))
+    rng = np.random.default_rng(seed)
+    positions = spread_positions(site, queries, rng, base.arm_radius_m + 0.15)
+    entries = []
+    for i, xy in enumerate(positions):
+        name = f"q{i:03d}"
+        params = replace(base, at=(float(xy[0]), float(xy[1])), seed=seed * 100003 + i)
+        truth = simulate_clip(
+            site,
+            params,
+            out_dir / name,
+            progress=(lambda k, i=i: progress(i, k)) if progress else None,
+        )
+        entries.append(
+            {
+                "id": name,
+                "path": name,
+                "video": "video.mp4",
+                "compass": "compass.csv",
+                "truth": "truth.json",
+                "position_xy_m": truth["position_xy_m"],
+                "frame_count": truth["frame_count"],
+                "landmarks_in_sequence": len(truth["landmark_sequence"]),
+            }
+        )
+    dataset = {
+        "schema": DATASET_SCHEMA,
+        "schema_version": 1,
+        "name": out_dir.name,
+        "site": site.name,
+        "seed": seed,
+        "simulation": {k: v for k, v in vars(base).items() if k not in ("at", "seed")},
+        "queries": entries,
+    }
+    write_json_atomic(out_dir / "dataset.json", dataset)
+    return dataset

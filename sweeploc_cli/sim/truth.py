@@ -1,0 +1,156 @@
+"""Ground truth of a rendered view: which boards are visible, where, and how much of them.
+
+Computed from exact geometry (the true camera centre, walls, people), independently of the
+image, by sampling a grid of points over each board face.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+
+from ..visibility import DEFAULT_MAX_VIEW_ANGLE_DEG, DEFAULT_RANGE_M
+from .camera import project, rotation
+from .pedestrians import occluded_by_people
+from .raycast import segment_blocked
+
+GRID_U, GRID_V = 17, 9  # sample points across and down each board (edges included)
+CANDIDATE_RANGE_M = 45.0
+CANDIDATE_MAX_ANGLE_DEG = 85.0
+
+
+@dataclass(frozen=True)
+class Pose:
+    t_s: float
+    heading_deg: float
+    pitch_deg: float
+    roll_deg: float
+    centre: tuple[float, float, float]
+
+
+def board_points(scene, index: int) -> np.ndarray:
+    """(GRID_V * GRID_U, 3) points over board `index`, row-major from its top-left."""
+    signs = scene.signs
+    s = np.linspace(0, 1, GRID_U)
+    v = np.linspace(0, 1, GRID_V)
+    left = signs.left[index]
+    along = signs.right[index] - left
+    top = signs.elevation[index] + signs.height[index] / 2
+    xy = left[None, :] + s[:, None] * along[None, :]
+    z = top - v * signs.height[index]
+    pts = np.empty((GRID_V, GRID_U, 3))
+    pts[..., :2] = xy[None, :, :]
+    pts[..., 2] = z[:, None]
+    return pts.reshape(-1, 3)
+
+
+def candidate_boards(
+    scene, viewer_xy, max_range_m=CANDIDATE_RANGE_M, max_angle_deg=CANDIDATE_MAX_ANGLE_DEG
+) -> np.ndarray:
+    """Boards near enough and facing the viewer at all (occlusion is decided per point)."""
+    signs = scene.signs
+    rel = np.asarray(viewer_xy, float)[None, :] - signs.centre
+    dist = np.linalg.norm(rel, axis=1)
+    cos = np.einsum("ij,ij->i", rel, signs.facing) / np.maximum(dist, 1e-9)
+    return np.flatnonzero((dist <= max_range_m) & (cos >= np.cos(np.radians(max_angle_deg))))
+
+
+def board_visibility(scene, K, pose: Pose, index: int, people=()) -> dict | None:
+    """Box (x, y, w, h px) and visible fraction of one board in a view, or None if unseen."""
+    centre = np.asarray(pose.centre, float)
+    R = rotation(pose.heading_deg, pose.pitch_deg, pose.roll_deg)
+    pts = board_points(scene, index)
+    uv, in_front = project(K, R, centre, pts)
+    if not in_front.any():
+        return None
+    in_frame = in_front & (uv[:, 0] >= 0) & (uv[:, 0] <= K.width - 1)
+    in_frame &= (uv[:, 1] >= 0) & (uv[:, 1] <= K.height - 1)
+    if not in_frame.any():
+        return None
+    signs = scene.signs
+    wedge = shapely.Polygon([centre[:2], signs.left[index], signs.right[index]])
+    near_walls = scene.seg_tree.query(wedge, predicate="intersects")
+    seen = in_frame.copy()
+    seen[seen] = ~segment_blocked(scene, centre, pts[seen, :2], near_walls)
+    if people and seen.any():
+        seen[seen] = ~occluded_by_people(people, pose.t_s, centre, pts[seen])
+    if not seen.any():
+        return None
+    x0, y0 = uv[seen].min(axis=0)
+    x1, y1 = uv[seen].max(axis=0)
+    # A board cut by the frame edge reaches that edge.
+    cut = in_front & ~in_frame
+    if cut.any():
+        outside = uv[cut]
+        if (outside[:, 0] < 0).any():
+            x0 = 0.0
+        if (outside[:, 0] > K.width - 1).any():
+            x1 = K.width - 1.0
+        if (outside[:, 1] < 0).any():
+            y0 = 0.0
+        if (outside[:, 1] > K.height - 1).any():
+            y1 = K.height - 1.0
+    return {
+        "box_xywh": [
+            round(float(x0), 1),
+            round(float(y0), 1),
+            round(float(x1 - x0), 1),
+            round(float(y1 - y0), 1),
+        ],
+        "visible_fraction": round(float(seen.mean()), 3),
+    }
+
+
+def visible_boards(scene, K, pose: Pose, candidates, people=()) -> list[dict]:
+    out = []
+    for index in candidates:
+        vis = board_visibility(scene, K, pose, int(index), people)
+        if vis is not None:
+            out.append({"landmark": scene.site.landmarks[index].id, **vis})
+    return out
+
+
+def landmark_sequence(scene, K, poses: list[Pose], body_xy) -> list[dict]:
+    """Boards in the order their centres cross the image centre column, with that frame.
+
+    A board counts when it is within the site's viewing range and angle of the standing
+    position, its centre is not hidden by walls, and the centre is inside the frame vertically
+    at the crossing (a board passing above or below the view was not seen).
+    """
+    geometry = scene.site.geometry
+    seen_from_body = set(
+        geometry.visible_landmarks(body_xy, DEFAULT_RANGE_M, DEFAULT_MAX_VIEW_ANGLE_DEG).tolist()
+    )
+    signs = scene.signs
+    centres = np.column_stack([signs.centre, signs.elevation])
+    headings = np.array([p.heading_deg for p in poses])
+    events = []
+    for index in sorted(seen_from_body):
+        cam = np.array([p.centre for p in poses])
+        rel = centres[index][None, :2] - cam[:, :2]
+        bearing = np.degrees(np.arctan2(rel[:, 0], rel[:, 1]))
+        offset = (bearing - headings + 180.0) % 360.0 - 180.0
+        sign_change = np.flatnonzero(
+            (np.sign(offset[:-1]) != np.sign(offset[1:])) & (np.abs(offset[:-1]) < 45)
+        )
+        for i in sign_change:
+            frame = int(i if abs(offset[i]) <= abs(offset[i + 1]) else i + 1)
+            pose = poses[frame]
+            R = rotation(pose.heading_deg, pose.pitch_deg, pose.roll_deg)
+            uv, front = project(K, R, np.asarray(pose.centre), centres[index][None, :])
+            if not front[0] or not 0 <= uv[0, 1] <= K.height - 1:
+                continue
+            blocked = segment_blocked(scene, np.asarray(pose.centre), signs.centre[index][None, :])
+            if blocked[0]:
+                continue
+            events.append(
+                {
+                    "landmark": scene.site.landmarks[index].id,
+                    "frame": frame,
+                    "t_s": round(pose.t_s, 4),
+                }
+            )
+    events.sort(key=lambda e: e["frame"])
+    return events

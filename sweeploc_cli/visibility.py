@@ -1,0 +1,92 @@
+"""Geometry queries on a site: where one can stand, what blocks the view, which boards are seen.
+
+Built on shapely 2's vectorised predicates and an STRtree of the obstacles, so later stages can
+ask thousands of line-of-sight questions at once (HMM transition estimation, visibility tables).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import shapely
+
+DEFAULT_RANGE_M = 30.0
+DEFAULT_MAX_VIEW_ANGLE_DEG = 75.0
+# A board hangs on a wall: test sight to a point just in front of it, not inside the wall.
+BOARD_STANDOFF_M = 0.05
+
+
+class SiteGeometry:
+    def __init__(self, site):
+        self.site = site
+        self.accessible = site.accessible_area
+        shapely.prepare(self.accessible)
+        self.boundary = site.boundary
+        shapely.prepare(self.boundary)
+        self.obstacle_polygons = np.array([o.polygon for o in site.obstacles], dtype=object)
+        self.tree = shapely.STRtree(self.obstacle_polygons)
+        self.landmark_xy = np.array([lm.xy_m for lm in site.landmarks], float).reshape(-1, 2)
+        self.landmark_facing = np.array([lm.facing_vector for lm in site.landmarks], float).reshape(
+            -1, 2
+        )
+        self.board_points = self.landmark_xy + BOARD_STANDOFF_M * self.landmark_facing
+
+    def is_accessible(self, xy) -> np.ndarray | bool:
+        """True where a person can stand (inside the boundary, outside every obstacle)."""
+        xy = np.asarray(xy, float)
+        inside = shapely.contains_xy(self.accessible, xy[..., 0], xy[..., 1])
+        return bool(inside) if inside.ndim == 0 else inside
+
+    def line_of_sight(self, a, b) -> np.ndarray | bool:
+        """True where the straight segment a-b crosses no obstacle and stays inside the walls.
+
+        a, b: (2,) or (N, 2) arrays (broadcast against each other).
+        """
+        a, b = np.broadcast_arrays(np.asarray(a, float), np.asarray(b, float))
+        flat_a, flat_b = a.reshape(-1, 2), b.reshape(-1, 2)
+        coords = np.stack([flat_a, flat_b], axis=1)
+        lines = shapely.linestrings(coords)
+        clear = shapely.covered_by(lines, self.boundary)
+        if len(self.obstacle_polygons):
+            hit_lines, _ = self.tree.query(lines, predicate="intersects")
+            clear[np.unique(hit_lines)] = False
+        result = clear.reshape(a.shape[:-1])
+        return bool(result) if result.ndim == 0 else result
+
+    def visible_landmarks(
+        self,
+        xy,
+        max_range_m: float = DEFAULT_RANGE_M,
+        max_view_angle_deg: float = DEFAULT_MAX_VIEW_ANGLE_DEG,
+    ) -> np.ndarray:
+        """Indices of landmarks a viewer at xy can see: in range, facing the viewer, unoccluded."""
+        xy = np.asarray(xy, float)
+        to_viewer = xy[None, :] - self.landmark_xy
+        distance = np.linalg.norm(to_viewer, axis=1)
+        cos_angle = np.einsum("ij,ij->i", to_viewer, self.landmark_facing) / np.maximum(
+            distance, 1e-9
+        )
+        candidates = np.flatnonzero(
+            (distance <= max_range_m)
+            & (distance > 0.1)
+            & (cos_angle >= np.cos(np.radians(max_view_angle_deg)))
+        )
+        if not len(candidates):
+            return candidates
+        seen = self.line_of_sight(
+            np.broadcast_to(xy, (len(candidates), 2)), self.board_points[candidates]
+        )
+        return candidates[np.atleast_1d(seen)]
+
+    def random_accessible_points(self, rng: np.random.Generator, n: int, margin_m: float = 0.5):
+        """n uniform random points in the accessible area, at least margin_m from any wall."""
+        area = self.accessible.buffer(-margin_m) if margin_m > 0 else self.accessible
+        if area.is_empty:
+            area = self.accessible
+        shapely.prepare(area)
+        minx, miny, maxx, maxy = area.bounds
+        points = []
+        while len(points) < n:
+            batch = rng.uniform([minx, miny], [maxx, maxy], size=(max(64, 4 * n), 2))
+            keep = shapely.contains_xy(area, batch[:, 0], batch[:, 1])
+            points.extend(batch[keep])
+        return np.array(points[:n])

@@ -4,7 +4,8 @@ A frame is a cv2.remap of the strip seen from the strip's viewpoint O. The camer
 a few cm away (the phone moves on an arc and jitters), so each pixel's ray is first followed to
 the wall, floor or ceiling it meets (depth from the strip) and the hit point is looked up as
 seen from O: a depth-based parallax correction. Maps are computed on a coarse grid and
-interpolated, which is exact to a fraction of a pixel except at depth edges.
+interpolated (cv2.resize on a grid aligned to its sampling), which is exact to a fraction of a
+pixel except at depth edges.
 """
 
 from __future__ import annotations
@@ -61,12 +62,17 @@ class FrameMaker:
         self.photometry = photometry
         self.rng = rng
         w, h = K.width, K.height
-        nx = int(np.ceil((w - 1) / MAP_STEP_PX)) + 1
-        ny = int(np.ceil((h - 1) / MAP_STEP_PX)) + 1
-        gx, gy = np.meshgrid(np.arange(nx) * MAP_STEP_PX, np.arange(ny) * MAP_STEP_PX)
+        # Grid node j sits at pixel S*j - (S/2 + 0.5): then cv2.resize by S is exact bilinear
+        # interpolation of the nodes, shifted by S pixels (cropped off), covering the whole frame.
+        step = MAP_STEP_PX
+        nx = int(np.ceil(w / step)) + 2
+        ny = int(np.ceil(h / step)) + 2
+        offset = step / 2 + 0.5
+        gx, gy = np.meshgrid(np.arange(nx) * step - offset, np.arange(ny) * step - offset)
         self.grid = (gx.astype(float), gy.astype(float))
+        self.fine_size = (nx * step, ny * step)
         fx, fy = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
-        self.upsample = (fx / MAP_STEP_PX, fy / MAP_STEP_PX)
+        self.pixels = (fx, fy)
         border = np.zeros((ny, nx), bool)
         border[0, :] = border[-1, :] = border[:, 0] = border[:, -1] = True
         self.border = border
@@ -118,9 +124,9 @@ class FrameMaker:
 
     def render(self, strip, pose, t_s, people, blur_px: float, dt_s: float) -> np.ndarray:
         cmx, cmy = self.coarse_maps(pose, strip)
-        ux, uy = self.upsample
-        mx = cv2.remap(cmx, ux, uy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        my = cv2.remap(cmy, ux, uy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        s, w, h = MAP_STEP_PX, self.K.width, self.K.height
+        mx = cv2.resize(cmx, self.fine_size, interpolation=cv2.INTER_LINEAR)[s : s + h, s : s + w]
+        my = cv2.resize(cmy, self.fine_size, interpolation=cv2.INTER_LINEAR)[s : s + h, s : s + w]
         pad = int(np.ceil(blur_px / 2)) + 3
         h, w = strip.image.shape[:2]
         c0 = max(int(np.floor(cmx.min())) - pad, 0)
@@ -135,7 +141,9 @@ class FrameMaker:
             # Heading rotation during the exposure smears the cylinder horizontally: a box
             # filter along the strip rows (the paper's blur filter, eq. 1).
             crop = cv2.blur(crop, (length, 1), borderType=cv2.BORDER_REPLICATE)
-        frame = cv2.remap(crop, mx - c0, my - r0, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        # Fixed-point maps (1/32 px) remap about 1.5x faster than float maps.
+        m1, m2 = cv2.convertMaps(mx - c0, my - r0, cv2.CV_16SC2)
+        frame = cv2.remap(crop, m1, m2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         return self._develop(frame, dt_s)
 
     def _develop(self, frame, dt_s):

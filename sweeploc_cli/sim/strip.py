@@ -73,7 +73,8 @@ def render_strip(scene, origin, az_min, az_max, t_min, t_max, f_px) -> Strip:
 
     wall_light = scene.light_at(walls.point[:, 0], walls.point[:, 1]).astype(np.float32)
     # Walls darken towards floor and ceiling corners (ambient occlusion, by eye).
-    ao = 1.0 - 0.22 * np.exp(-np.maximum(z, 0) / 0.5) - 0.12 * np.exp(-(ceiling - z) / 0.5)
+    zc = np.clip(z, 0, ceiling)
+    ao = 1.0 - 0.22 * np.exp(-zc / 0.5) - 0.12 * np.exp(-(ceiling - zc) / 0.5)
     gain = (wall_light * scene.seg_gain[walls.segment])[None, :] * ao
 
     # Floor (rows looking down) and ceiling (rows looking up): only where the wall ends.

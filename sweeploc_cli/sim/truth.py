@@ -32,18 +32,47 @@ class Pose:
 
 def board_points(scene, index: int) -> np.ndarray:
     """(GRID_V * GRID_U, 3) points over board `index`, row-major from its top-left."""
+    cache = getattr(scene, "_board_points", None)
+    if cache is None:
+        signs = scene.signs
+        s = np.linspace(0, 1, GRID_U)
+        v = np.linspace(0, 1, GRID_V)
+        top = signs.elevation + signs.height / 2
+        along = signs.right - signs.left
+        xy = signs.left[:, None, :] + s[None, :, None] * along[:, None, :]  # (L, U, 2)
+        z = top[:, None] - v[None, :] * signs.height[:, None]  # (L, V)
+        cache = np.empty((len(top), GRID_V, GRID_U, 3))
+        cache[..., :2] = xy[:, None, :, :]
+        cache[..., 2] = z[:, :, None]
+        cache = cache.reshape(len(top), -1, 3)
+        scene._board_points = cache
+    return cache[index]
+
+
+def _in_view(scene, K, R, centre, candidates) -> np.ndarray:
+    """Cheap cull: candidates whose corner box overlaps the frame (or that straddle the camera)."""
     signs = scene.signs
-    s = np.linspace(0, 1, GRID_U)
-    v = np.linspace(0, 1, GRID_V)
-    left = signs.left[index]
-    along = signs.right[index] - left
-    top = signs.elevation[index] + signs.height[index] / 2
-    xy = left[None, :] + s[:, None] * along[None, :]
-    z = top - v * signs.height[index]
-    pts = np.empty((GRID_V, GRID_U, 3))
-    pts[..., :2] = xy[None, :, :]
-    pts[..., 2] = z[:, None]
-    return pts.reshape(-1, 3)
+    top = signs.elevation + signs.height / 2
+    bottom = top - signs.height
+    c = np.asarray(candidates, int)
+    corners = np.stack(
+        [
+            np.column_stack([signs.left[c], top[c]]),
+            np.column_stack([signs.right[c], top[c]]),
+            np.column_stack([signs.left[c], bottom[c]]),
+            np.column_stack([signs.right[c], bottom[c]]),
+        ],
+        axis=1,
+    )  # (N, 4, 3)
+    uv, front = project(K, R, centre, corners.reshape(-1, 3))
+    uv, front = uv.reshape(-1, 4, 2), front.reshape(-1, 4)
+    straddle = front.any(axis=1) & ~front.all(axis=1)
+    lo = np.where(front[..., None], uv, np.inf).min(axis=1)
+    hi = np.where(front[..., None], uv, -np.inf).max(axis=1)
+    overlap = (
+        (hi[:, 0] >= 0) & (lo[:, 0] <= K.width - 1) & (hi[:, 1] >= 0) & (lo[:, 1] <= K.height - 1)
+    )
+    return c[straddle | (front.all(axis=1) & overlap)]
 
 
 def candidate_boards(
@@ -105,7 +134,10 @@ def board_visibility(scene, K, pose: Pose, index: int, people=()) -> dict | None
 
 def visible_boards(scene, K, pose: Pose, candidates, people=()) -> list[dict]:
     out = []
-    for index in candidates:
+    if not len(candidates):
+        return out
+    R = rotation(pose.heading_deg, pose.pitch_deg, pose.roll_deg)
+    for index in _in_view(scene, K, R, np.asarray(pose.centre, float), candidates):
         vis = board_visibility(scene, K, pose, int(index), people)
         if vis is not None:
             out.append({"landmark": scene.site.landmarks[index].id, **vis})

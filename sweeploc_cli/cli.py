@@ -280,15 +280,9 @@ def make_dataset_cmd(site, queries, seed, out, as_json, **kwargs) -> None:
     params.validate()
     with _progress() as progress:
         task = progress.add_task(f"{queries} queries", total=queries)
-        current = {"i": 0}
-
-        def advance(i, _frames):
-            if i != current["i"]:
-                progress.advance(task)
-                current["i"] = i
-
-        dataset = make_dataset(loaded, out, queries, seed, params, progress=advance)
-        progress.update(task, completed=queries)
+        dataset = make_dataset(
+            loaded, out, queries, seed, params, progress=lambda k: progress.advance(task, k)
+        )
     if as_json:
         _emit_json(dataset)
     else:

@@ -2,7 +2,7 @@ import cv2
 import numpy as np
 
 from sweeploc_cli.sim.camera import Intrinsics, heading_of, pixel_rays, rotation
-from sweeploc_cli.sim.clip import _strip_for
+from sweeploc_cli.sim.clip import strip_for_poses
 from sweeploc_cli.sim.frames import MAP_STEP_PX, FrameMaker, Photometry
 from sweeploc_cli.sim.scene import scene_for
 from sweeploc_cli.sim.truth import Pose
@@ -14,7 +14,7 @@ def test_interpolated_frame_maps_match_exact_rays(tiny_site):
     K = Intrinsics(160, 120, 60.0)
     maker = FrameMaker(scene, K, Photometry(), np.random.default_rng(0))
     pose = Pose(0.0, 20.0, 6.0, 3.0, (4.0, 5.0, 1.5))
-    strip = _strip_for(scene, maker, [pose], np.array([0.0]))
+    strip = strip_for_poses(scene, maker, [pose], np.array([0.0]))
     cmx, cmy = maker.coarse_maps(pose, strip)
     s = MAP_STEP_PX
     mx = cv2.resize(cmx, maker.fine_size, interpolation=cv2.INTER_LINEAR)[s : s + 120, s : s + 160]
@@ -35,7 +35,7 @@ def test_board_is_drawn_where_it_projects(tiny_site):
     K = Intrinsics(320, 240, 60.0)
     maker = FrameMaker(scene, K, Photometry(noise_std=0.0, vignette=0.0), np.random.default_rng(0))
     pose = Pose(0.0, 0.0, 8.0, 0.0, (4.0, 6.0, 1.5))
-    strip = _strip_for(scene, maker, [pose], np.array([0.0]))
+    strip = strip_for_poses(scene, maker, [pose], np.array([0.0]))
     frame = maker.render(strip, pose, 0.0, [], 0.0, 1 / 30)
     index = tiny_site.landmark_index("north")
     vis = board_visibility(scene, K, pose, index)
@@ -48,3 +48,12 @@ def test_board_is_drawn_where_it_projects(tiny_site):
     near_green = np.linalg.norm(board - starbucks_green, axis=1) < 60
     assert near_green.mean() > 0.2
     assert (np.linalg.norm(wall - starbucks_green, axis=1) < 60).mean() < 0.02
+
+
+def test_light_at_handles_any_shape_and_size(tiny_site):
+    scene = scene_for(tiny_site)
+    x = np.linspace(0, 12, 200_000).reshape(400, 500)
+    light = scene.light_at(x, np.full_like(x, 5.0))
+    assert light.shape == (400, 500) and np.isfinite(light).all()
+    assert 0.5 < light.min() <= light.max() < 1.4
+    assert scene.light_at(np.array([3.0]), np.array([3.0])).shape == (1,)

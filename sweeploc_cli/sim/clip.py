@@ -173,7 +173,7 @@ def simulate_clip(site, params: SimParams, out_dir: Path, progress=None) -> dict
     with staged_output(out_dir) as stage:
         with VideoSink(stage / "video.mp4", params.fps, (K.width, K.height)) as video:
             for group in plan_strips(poses, KEYFRAME_BASELINE_M):
-                strip = _strip_for(scene, maker, [poses[i] for i in group], blur_px[group])
+                strip = strip_for_poses(scene, maker, [poses[i] for i in group], blur_px[group])
                 for i in group:
                     frame = maker.render(
                         strip, poses[i], times[i], people, blur_px[i], 1.0 / params.fps
@@ -202,7 +202,7 @@ def simulate_clip(site, params: SimParams, out_dir: Path, progress=None) -> dict
     return truth
 
 
-def _strip_for(scene, maker, poses, blur_px):
+def strip_for_poses(scene, maker, poses, blur_px):
     from .strip import render_strip
 
     headings, tans = [], []

@@ -36,6 +36,8 @@ def make_dataset(
 ) -> dict:
     """Simulate `queries` clips into out_dir/qNNN/ and list them in out_dir/dataset.json.
 
+    `progress(1)` is called after each query.
+
     dataset.json is written last, so an interrupted run never looks like a finished data set.
     """
     base.validate()
@@ -46,12 +48,9 @@ def make_dataset(
     for i, xy in enumerate(positions):
         name = f"q{i:03d}"
         params = replace(base, at=(float(xy[0]), float(xy[1])), seed=seed * 100003 + i)
-        truth = simulate_clip(
-            site,
-            params,
-            out_dir / name,
-            progress=(lambda k, i=i: progress(i, k)) if progress else None,
-        )
+        truth = simulate_clip(site, params, out_dir / name)
+        if progress:
+            progress(1)
         entries.append(
             {
                 "id": name,

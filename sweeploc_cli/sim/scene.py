@@ -152,17 +152,21 @@ class Scene:
         """Bilinear illumination factor at floor-plan points (any shape)."""
         import cv2
 
-        mx = ((np.asarray(x) - self.lightmap_origin[0]) / LIGHTMAP_CELL_M).astype(np.float32)
-        my = ((np.asarray(y) - self.lightmap_origin[1]) / LIGHTMAP_CELL_M).astype(np.float32)
-        shape = mx.shape
+        x, y = np.broadcast_arrays(np.asarray(x, np.float32), np.asarray(y, np.float32))
+        shape = x.shape
+        # cv2.remap wants 2-D maps under 32767 on a side: lay the points out in rows.
+        n, row = x.size, 4096
+        pad = (-n) % row
+        mx = np.pad((x.ravel() - self.lightmap_origin[0]) / LIGHTMAP_CELL_M, (0, pad))
+        my = np.pad((y.ravel() - self.lightmap_origin[1]) / LIGHTMAP_CELL_M, (0, pad))
         out = cv2.remap(
             self.lightmap,
-            mx.reshape(1, -1) if mx.ndim != 2 else mx,
-            my.reshape(1, -1) if my.ndim != 2 else my,
+            mx.reshape(-1, row).astype(np.float32),
+            my.reshape(-1, row).astype(np.float32),
             cv2.INTER_LINEAR,
             borderMode=cv2.BORDER_REPLICATE,
         )
-        return out.reshape(shape)
+        return out.ravel()[:n].reshape(shape)
 
 
 def scene_for(site) -> Scene:

@@ -13,7 +13,7 @@ import numpy as np
 
 from ..artifacts import staged_output, write_json_atomic
 from .camera import Intrinsics
-from .clip import _strip_for
+from .clip import strip_for_poses
 from .frames import FrameMaker, random_photometry
 from .pedestrians import spawn_pedestrians
 from .scene import scene_for
@@ -138,7 +138,7 @@ def _photo(site, scene, K, index, xy, rng) -> dict:
     people = spawn_pedestrians(site.geometry, xy, int(rng.integers(0, 3)), 1.0, rng)
     # Hand-held stills: mostly sharp, sometimes shaken.
     blur = float(abs(rng.normal(0, 3.0)))
-    strip = _strip_for(scene, maker, [pose], np.array([blur]))
+    strip = strip_for_poses(scene, maker, [pose], np.array([blur]))
     image = maker.render(strip, pose, 0.0, people, blur, 1.0)
     boxes = [
         b

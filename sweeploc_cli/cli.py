@@ -152,7 +152,7 @@ def _emit_json(obj) -> None:
 @click.option("-v", "--verbose", count=True, help="More log output on stderr (-vv: debug).")
 def cli(verbose: int) -> None:
     """SweepLoc: where am I, from a 6-8 s camera sweep and the phone's compass."""
-    level = logging.WARNING - 10 * min(verbose + 1, 2)
+    level = logging.WARNING - 10 * min(verbose, 2)
     logging.basicConfig(
         level=level,
         format="%(message)s",
@@ -202,11 +202,13 @@ def validate_site(site: Path, as_json: bool) -> None:
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 def simulate(site, out, at, seed, as_json, **kwargs) -> None:
     """Render one sweep video with its compass log and ground truth."""
-    from .sim.clip import simulate_clip
+    from .sim.clip import check_position, simulate_clip, sweep_clearance_m
 
     loaded = _load_site(site)
     params = _sim_params(kwargs, at=at, seed=seed)
     params.validate()
+    if at is not None:  # before the progress bar starts, so a bad --at is a single line
+        check_position(loaded, at, sweep_clearance_m(params))
     with _progress() as progress:
         task = progress.add_task("rendering", total=None)
         truth = simulate_clip(loaded, params, out, progress=lambda k: progress.advance(task, k))
@@ -344,9 +346,12 @@ def main(argv=None) -> None:
         rv = cli.main(args=argv, prog_name="sweeploc", standalone_mode=False)
     except click.exceptions.Abort:
         _fail("interrupted", 130)
+    except click.UsageError as exc:
+        # One line, not click's three: the problem and where to look.
+        hint = f" (see `{exc.ctx.command_path} --help`)" if exc.ctx else ""
+        _fail(f"{exc.format_message()}{hint}", exc.exit_code)
     except click.ClickException as exc:
-        exc.show()
-        sys.exit(exc.exit_code)
+        _fail(exc.format_message(), exc.exit_code)
     except SweepLocError as exc:
         _fail(str(exc), exc.exit_code)
     except KeyboardInterrupt:

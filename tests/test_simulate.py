@@ -183,7 +183,13 @@ def test_simulate_bad_input_is_one_clear_line(tmp_path, args, words):
     )
     assert res.returncode == 2, res.stderr
     assert words in res.stderr and "Traceback" not in res.stderr
+    assert len([ln for ln in res.stderr.splitlines() if ln.strip()]) == 1, res.stderr
     assert not (out / "video.mp4").exists()
+
+
+def test_very_short_clip_renders(tmp_path, tiny_site):
+    truth = simulate_clip(tiny_site, SimParams(seed=2, size=(64, 48), duration_s=0.3), tmp_path)
+    assert truth["frame_count"] == 9
 
 
 def test_unknown_site_and_unwritable_output(tmp_path):

@@ -25,7 +25,6 @@ from .video import VideoSink
 TRUTH_SCHEMA = "sweeploc.truth"
 TRUTH_VERSION = 1
 KEYFRAME_BASELINE_M = 0.05  # a strip serves frames whose camera is within ~5 cm of it
-WALL_CLEARANCE_M = 0.45  # the phone travels ~0.3 m from the body while turning
 
 
 @dataclass(frozen=True)
@@ -54,8 +53,10 @@ class SimParams:
             bad("--fps", f"must be positive, got {self.fps}")
         if self.duration_s is not None and not 0 < self.duration_s <= 120:
             bad("--duration-s", f"must be positive (at most 120 s), got {self.duration_s}")
-        if self.size is not None and (min(self.size) <= 0 or max(self.size) > 8192):
+        if self.size is not None and min(self.size) <= 0:
             bad("--size", f"width and height must be positive, got {self.size[0]}x{self.size[1]}")
+        if self.size is not None and max(self.size) > 8192:
+            bad("--size", f"at most 8192 pixels on a side, got {self.size[0]}x{self.size[1]}")
         if self.size is not None and min(self.size) < 16:
             bad("--size", "frames must be at least 16 pixels on each side")
         if self.fov_deg is not None and not 10 <= self.fov_deg <= 170:
@@ -70,12 +71,17 @@ class SimParams:
             ("--exposure-s", self.exposure_s),
             ("--pedestrians", self.pedestrians),
             ("--arm-radius-m", self.arm_radius_m),
-            ("--sensor-noise", self.sensor_noise),
+            ("sensor_noise", self.sensor_noise),
         ):
             if value < 0 or not math.isfinite(value):
                 bad(flag, f"must not be negative, got {value}")
         if self.exposure_s >= 1.0 / self.fps:
             bad("--exposure-s", f"must be shorter than one frame (1/{self.fps:g} s)")
+
+
+def sweep_clearance_m(params: SimParams) -> float:
+    """Room needed around the standing point: the phone travels on the arm while turning."""
+    return params.arm_radius_m + 0.15
 
 
 def check_position(site, xy, clearance_m: float) -> None:
@@ -122,7 +128,7 @@ def simulate_clip(site, params: SimParams, out_dir: Path, progress=None) -> dict
     rng_pos, rng_sweep, rng_compass, rng_people, rng_photo, rng_noise = (
         np.random.default_rng(s) for s in seeds
     )
-    clearance = params.arm_radius_m + 0.15
+    clearance = sweep_clearance_m(params)
     if params.at is not None:
         check_position(site, params.at, clearance)
         body = np.asarray(params.at, float)
@@ -228,7 +234,7 @@ def _frame_truth(scene, K, pose, index, candidates, people) -> dict:
     return {
         "index": index,
         "t_s": round(pose.t_s, 5),
-        "heading_deg": round(pose.heading_deg % 360.0, 4),
+        "heading_deg": round(pose.heading_deg % 360.0, 4) % 360.0,
         "pitch_deg": round(pose.pitch_deg, 4),
         "roll_deg": round(pose.roll_deg, 4),
         "camera_xyz_m": [round(v, 4) for v in pose.centre],
@@ -267,7 +273,7 @@ def _truth_document(
         "generator": f"sweeploc {__version__} simulate",
         "site": {
             "name": site.name,
-            "path": str(site.folder),
+            "path": str(Path(site.folder).resolve()),
             "site_json_sha256": _sha256(site_json),
         },
         "seed": params.seed,

@@ -2,14 +2,16 @@
 
 from __future__ import annotations
 
+import logging
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from ..artifacts import ensure_writable_dir, write_json_atomic
-from .clip import SimParams, simulate_clip
+from .clip import SimParams, simulate_clip, sweep_clearance_m
 
+log = logging.getLogger(__name__)
 DATASET_SCHEMA = "sweeploc.dataset"
 MIN_VISIBLE_LANDMARKS = 2  # a tester stands where logos can be seen: at least two in range
 
@@ -21,6 +23,12 @@ def spread_positions(site, n: int, rng, clearance_m: float) -> np.ndarray:
     keep = [len(geometry.visible_landmarks(p)) >= MIN_VISIBLE_LANDMARKS for p in pool]
     pool = pool[np.asarray(keep, bool)]
     if len(pool) < n:
+        log.warning(
+            "%s: fewer than %d standing points see %d landmarks; using any accessible points",
+            site.name,
+            n,
+            MIN_VISIBLE_LANDMARKS,
+        )
         pool = geometry.random_accessible_points(rng, max(40 * n, 400), margin_m=clearance_m)
     chosen = [int(rng.integers(len(pool)))]
     nearest = np.linalg.norm(pool - pool[chosen[0]], axis=1)
@@ -43,7 +51,7 @@ def make_dataset(
     base.validate()
     out_dir = ensure_writable_dir(Path(out_dir))
     rng = np.random.default_rng(seed)
-    positions = spread_positions(site, queries, rng, base.arm_radius_m + 0.15)
+    positions = spread_positions(site, queries, rng, sweep_clearance_m(base))
     entries = []
     for i, xy in enumerate(positions):
         name = f"q{i:03d}"

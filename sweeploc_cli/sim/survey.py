@@ -6,6 +6,7 @@ This is what a surveyor does in a real venue (paper 7.1: ~15 photos per landmark
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import cv2
@@ -74,7 +75,8 @@ def survey_site(
                         progress(1)
                     continue
                 record = _photo(site, scene, K, index, xy, rng)
-                name = f"images/{landmark.id}_{k:02d}.jpg"
+                safe_id = re.sub(r"[^A-Za-z0-9_.-]", "_", landmark.id)
+                name = f"images/{safe_id}_{k:02d}.jpg"
                 cv2.imwrite(str(stage / name), record.pop("image"), [cv2.IMWRITE_JPEG_QUALITY, 92])
                 image_id = len(images) + 1
                 images.append(

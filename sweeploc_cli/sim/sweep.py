@@ -49,7 +49,7 @@ def random_sweep_params(
         sign = int(rng.choice([-1, 1]))
     else:
         sign = 1 if direction == "cw" else -1
-    hold = min(0.15 * duration, 0.6)
+    hold = max(min(0.15 * duration, 0.6), 0.02)  # still moments at both ends, ~0.1-0.6 s
     return SweepParams(
         start_deg=float(start_deg if start_deg is not None else rng.uniform(0, 360)),
         sweep_deg=float(sweep_deg if sweep_deg is not None else rng.uniform(120, 360)),
@@ -59,8 +59,8 @@ def random_sweep_params(
         camera_height_m=float(rng.uniform(1.35, 1.6)),
         pitch_deg=float(rng.uniform(3.0, 10.0)),
         roll_deg=float(rng.normal(0.0, 2.0)),
-        hold_start_s=float(rng.uniform(0.1, hold)),
-        hold_end_s=float(rng.uniform(0.1, hold)),
+        hold_start_s=float(rng.uniform(min(0.1, hold / 2), hold)),
+        hold_end_s=float(rng.uniform(min(0.1, hold / 2), hold)),
     )
 
 

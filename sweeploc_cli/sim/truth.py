@@ -19,6 +19,7 @@ from .raycast import segment_blocked
 GRID_U, GRID_V = 17, 9  # sample points across and down each board (edges included)
 CANDIDATE_RANGE_M = 45.0
 CANDIDATE_MAX_ANGLE_DEG = 85.0
+DUPLICATE_GAP_FRAMES = 10
 
 
 @dataclass(frozen=True)
@@ -101,16 +102,17 @@ def board_visibility(scene, K, pose: Pose, index: int, people=()) -> dict | None
     signs = scene.signs
     wedge = shapely.Polygon([centre[:2], signs.left[index], signs.right[index]])
     near_walls = scene.seg_tree.query(wedge, predicate="intersects")
-    seen = in_frame.copy()
-    seen[seen] = ~segment_blocked(scene, centre, pts[seen, :2], near_walls)
-    if people and seen.any():
-        seen[seen] = ~occluded_by_people(people, pose.t_s, centre, pts[seen])
+    unhidden = in_front.copy()
+    unhidden[unhidden] = ~segment_blocked(scene, centre, pts[unhidden, :2], near_walls)
+    if people and unhidden.any():
+        unhidden[unhidden] = ~occluded_by_people(people, pose.t_s, centre, pts[unhidden])
+    seen = unhidden & in_frame
     if not seen.any():
         return None
     x0, y0 = uv[seen].min(axis=0)
     x1, y1 = uv[seen].max(axis=0)
-    # A board cut by the frame edge reaches that edge.
-    cut = in_front & ~in_frame
+    # A board cut by the frame edge (not hidden there) reaches that edge.
+    cut = unhidden & ~in_frame
     if cut.any():
         outside = uv[cut]
         if (outside[:, 0] < 0).any():
@@ -177,6 +179,13 @@ def landmark_sequence(scene, K, poses: list[Pose], body_xy) -> list[dict]:
             blocked = segment_blocked(scene, np.asarray(pose.centre), signs.centre[index][None, :])
             if blocked[0]:
                 continue
+            lid = scene.site.landmarks[index].id
+            if (
+                events
+                and events[-1]["landmark"] == lid
+                and (frame - events[-1]["frame"] <= DUPLICATE_GAP_FRAMES)
+            ):
+                continue  # jitter while the board sits at the centre: one crossing, not two
             events.append(
                 {
                     "landmark": scene.site.landmarks[index].id,

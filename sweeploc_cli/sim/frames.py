@@ -128,11 +128,11 @@ class FrameMaker:
         mx = cv2.resize(cmx, self.fine_size, interpolation=cv2.INTER_LINEAR)[s : s + h, s : s + w]
         my = cv2.resize(cmy, self.fine_size, interpolation=cv2.INTER_LINEAR)[s : s + h, s : s + w]
         pad = int(np.ceil(blur_px / 2)) + 3
-        h, w = strip.image.shape[:2]
+        strip_h, strip_w = strip.image.shape[:2]
         c0 = max(int(np.floor(cmx.min())) - pad, 0)
-        c1 = min(int(np.ceil(cmx.max())) + pad, w)
+        c1 = min(int(np.ceil(cmx.max())) + pad, strip_w)
         r0 = max(int(np.floor(cmy.min())) - 3, 0)
-        r1 = min(int(np.ceil(cmy.max())) + 3, h)
+        r1 = min(int(np.ceil(cmy.max())) + 3, strip_h)
         crop = strip.image[r0:r1, c0:c1].copy()
         if people:
             draw_people(crop, c0, r0, strip, people, t_s)

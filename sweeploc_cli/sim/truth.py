@@ -7,6 +7,7 @@ image, by sampling a grid of points over each board face.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 import shapely
@@ -31,23 +32,25 @@ class Pose:
     centre: tuple[float, float, float]
 
 
+@lru_cache(maxsize=8)
+def _board_grid(scene) -> np.ndarray:
+    """(boards, GRID_V * GRID_U, 3) sample points of every board, computed once per scene."""
+    signs = scene.signs
+    s = np.linspace(0, 1, GRID_U)
+    v = np.linspace(0, 1, GRID_V)
+    top = signs.elevation + signs.height / 2
+    along = signs.right - signs.left
+    xy = signs.left[:, None, :] + s[None, :, None] * along[:, None, :]  # (L, U, 2)
+    z = top[:, None] - v[None, :] * signs.height[:, None]  # (L, V)
+    grid = np.empty((len(top), GRID_V, GRID_U, 3))
+    grid[..., :2] = xy[:, None, :, :]
+    grid[..., 2] = z[:, :, None]
+    return grid.reshape(len(top), -1, 3)
+
+
 def board_points(scene, index: int) -> np.ndarray:
     """(GRID_V * GRID_U, 3) points over board `index`, row-major from its top-left."""
-    cache = getattr(scene, "_board_points", None)
-    if cache is None:
-        signs = scene.signs
-        s = np.linspace(0, 1, GRID_U)
-        v = np.linspace(0, 1, GRID_V)
-        top = signs.elevation + signs.height / 2
-        along = signs.right - signs.left
-        xy = signs.left[:, None, :] + s[None, :, None] * along[:, None, :]  # (L, U, 2)
-        z = top[:, None] - v[None, :] * signs.height[:, None]  # (L, V)
-        cache = np.empty((len(top), GRID_V, GRID_U, 3))
-        cache[..., :2] = xy[:, None, :, :]
-        cache[..., 2] = z[:, :, None]
-        cache = cache.reshape(len(top), -1, 3)
-        scene._board_points = cache
-    return cache[index]
+    return _board_grid(scene)[index]
 
 
 def _in_view(scene, K, R, centre, candidates) -> np.ndarray:
@@ -160,9 +163,9 @@ def landmark_sequence(scene, K, poses: list[Pose], body_xy) -> list[dict]:
     signs = scene.signs
     centres = np.column_stack([signs.centre, signs.elevation])
     headings = np.array([p.heading_deg for p in poses])
+    cam = np.array([p.centre for p in poses])
     events = []
     for index in sorted(seen_from_body):
-        cam = np.array([p.centre for p in poses])
         rel = centres[index][None, :2] - cam[:, :2]
         bearing = np.degrees(np.arctan2(rel[:, 0], rel[:, 1]))
         offset = (bearing - headings + 180.0) % 360.0 - 180.0
@@ -188,7 +191,7 @@ def landmark_sequence(scene, K, poses: list[Pose], body_xy) -> list[dict]:
                 continue  # jitter while the board sits at the centre: one crossing, not two
             events.append(
                 {
-                    "landmark": scene.site.landmarks[index].id,
+                    "landmark": lid,
                     "frame": frame,
                     "t_s": round(pose.t_s, 4),
                 }

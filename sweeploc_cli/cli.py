@@ -3,48 +3,19 @@ to stdout (or JSON with --json), logs and progress to stderr."""
 
 from __future__ import annotations
 
-import json
 import logging
 import sys
 from pathlib import Path
 
 import click
-from rich.console import Console
 from rich.logging import RichHandler
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
 from . import __version__
-from .errors import SiteError, SweepLocError
+from .cli_common import AT, SIZE, emit_json, load_site_or_fail, progress_bar, stderr, stdout
+from .errors import SweepLocError
 
 log = logging.getLogger(__name__)
-stderr = Console(stderr=True)
-stdout = Console()
-
-
-# -- argument types -------------------------------------------------------------------------
-
-
-class PairType(click.ParamType):
-    """Two numbers joined by `sep`, e.g. --at 12.5,3 or --size 800x600."""
-
-    def __init__(self, sep: str, cast, label: str):
-        self.sep, self.cast, self.name = sep, cast, label
-
-    def convert(self, value, param, ctx):
-        if isinstance(value, tuple):
-            return value
-        parts = str(value).lower().split(self.sep)
-        try:
-            if len(parts) != 2:
-                raise ValueError
-            return tuple(self.cast(p) for p in parts)
-        except ValueError:
-            self.fail(f"expected {self.name}, got {value!r}", param, ctx)
-
-
-AT = PairType(",", float, "X,Y in metres")
-SIZE = PairType("x", int, "WIDTHxHEIGHT in pixels")
 
 
 def sim_options(func):
@@ -112,38 +83,6 @@ def _sim_params(kwargs, **extra):
     return SimParams(**{k: kwargs[k] for k in keys}, **extra)
 
 
-def _progress() -> Progress:
-    return Progress(
-        TextColumn("[bold]{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeRemainingColumn(),
-        console=stderr,
-        transient=False,
-    )
-
-
-def _load_site(path):
-    from .site import load_site
-
-    try:
-        return load_site(path)
-    except SiteError as exc:
-        if len(exc.problems) > 1:
-            raise SiteError(
-                exc.path,
-                [
-                    f"{exc.problems[0]} (and {len(exc.problems) - 1} more; "
-                    f"run `sweeploc validate-site {path}`)"
-                ],
-            ) from None
-        raise
-
-
-def _emit_json(obj) -> None:
-    click.echo(json.dumps(obj, indent=1, allow_nan=False, ensure_ascii=False))
-
-
 # -- commands --------------------------------------------------------------------------------
 
 
@@ -172,7 +111,7 @@ def validate_site(site: Path, as_json: bool) -> None:
     loaded, problems = check_site(site)
     stats = loaded.statistics() if loaded is not None else {}
     if as_json:
-        _emit_json({**stats, "landmarks": stats.get("landmarks"), "problems": problems})
+        emit_json({**stats, "landmarks": stats.get("landmarks"), "problems": problems})
     elif problems:
         click.echo(f"{site_json_path(site)}: {len(problems)} problem(s)")
         for problem in problems:
@@ -204,17 +143,17 @@ def simulate(site, out, at, seed, as_json, **kwargs) -> None:
     """Render one sweep video with its compass log and ground truth."""
     from .sim.clip import check_position, simulate_clip, sweep_clearance_m
 
-    loaded = _load_site(site)
+    loaded = load_site_or_fail(site)
     params = _sim_params(kwargs, at=at, seed=seed)
     params.validate()
     if at is not None:  # before the progress bar starts, so a bad --at is a single line
         check_position(loaded, at, sweep_clearance_m(params))
-    with _progress() as progress:
+    with progress_bar() as progress:
         task = progress.add_task("rendering", total=None)
         truth = simulate_clip(loaded, params, out, progress=lambda k: progress.advance(task, k))
     summary = _clip_summary(loaded, truth, out)
     if as_json:
-        _emit_json(summary)
+        emit_json(summary)
     else:
         _print_clip_summary(summary)
 
@@ -277,16 +216,16 @@ def make_dataset_cmd(site, queries, seed, out, as_json, **kwargs) -> None:
     """Simulate QUERIES sweeps spread over the site, listed in OUT/dataset.json."""
     from .sim.dataset import make_dataset
 
-    loaded = _load_site(site)
+    loaded = load_site_or_fail(site)
     params = _sim_params(kwargs)
     params.validate()
-    with _progress() as progress:
+    with progress_bar() as progress:
         task = progress.add_task(f"{queries} queries", total=queries)
         dataset = make_dataset(
             loaded, out, queries, seed, params, progress=lambda k: progress.advance(task, k)
         )
     if as_json:
-        _emit_json(dataset)
+        emit_json(dataset)
     else:
         total = sum(q["landmarks_in_sequence"] for q in dataset["queries"])
         stdout.print(
@@ -306,13 +245,13 @@ def survey(site, per_landmark, seed, size, out, as_json) -> None:
     """Render survey photos of every landmark with COCO box annotations."""
     from .sim.survey import survey_site
 
-    loaded = _load_site(site)
+    loaded = load_site_or_fail(site)
     if size is not None and min(size) < 16:
         raise click.BadParameter(
             "frames must be at least 16 pixels on each side", param_hint="--size"
         )
     total = per_landmark * len(loaded.landmarks)
-    with _progress() as progress:
+    with progress_bar() as progress:
         task = progress.add_task("survey photos", total=total)
         coco = survey_site(
             loaded, out, per_landmark, seed, size, progress=lambda k: progress.advance(task, k)
@@ -324,7 +263,7 @@ def survey(site, per_landmark, seed, size, out, as_json) -> None:
         "categories": len(coco["categories"]),
     }
     if as_json:
-        _emit_json(summary)
+        emit_json(summary)
     else:
         stdout.print(
             f"wrote {summary['images']} photos with {summary['annotations']} boxes of "
@@ -359,3 +298,12 @@ def main(argv=None) -> None:
     except BrokenPipeError:
         sys.exit(1)
     sys.exit(rv if isinstance(rv, int) else 0)
+
+
+def _register_pipeline_commands() -> None:
+    from .cli_pipeline import register
+
+    register(cli)
+
+
+_register_pipeline_commands()

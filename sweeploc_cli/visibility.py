@@ -77,6 +77,39 @@ class SiteGeometry:
         )
         return candidates[np.atleast_1d(seen)]
 
+    def visibility_matrix(
+        self,
+        points,
+        max_range_m: float = DEFAULT_RANGE_M,
+        max_view_angle_deg: float = DEFAULT_MAX_VIEW_ANGLE_DEG,
+        batch: int = 20000,
+        progress=None,
+    ) -> np.ndarray:
+        """(P, K) bool: landmark k is visible from point p (as `visible_landmarks`, for many).
+
+        The cheap range and facing tests run on all pairs in numpy; only the surviving pairs
+        go to the (vectorised) line-of-sight test, in batches to bound memory.
+        """
+        points = np.asarray(points, float).reshape(-1, 2)
+        result = np.zeros((len(points), len(self.landmark_xy)), bool)
+        cos_min = np.cos(np.radians(max_view_angle_deg))
+        rows_per_batch = max(1, batch // max(1, len(self.landmark_xy)))
+        for start in range(0, len(points), rows_per_batch):
+            chunk = points[start : start + rows_per_batch]
+            to_viewer = chunk[:, None, :] - self.landmark_xy[None, :, :]
+            distance = np.linalg.norm(to_viewer, axis=-1)
+            cos_angle = np.einsum("pkd,kd->pk", to_viewer, self.landmark_facing) / np.maximum(
+                distance, 1e-9
+            )
+            candidate = (distance <= max_range_m) & (distance > 0.1) & (cos_angle >= cos_min)
+            p_idx, k_idx = np.nonzero(candidate)
+            if len(p_idx):
+                seen = np.atleast_1d(self.line_of_sight(chunk[p_idx], self.board_points[k_idx]))
+                result[start + p_idx[seen], k_idx[seen]] = True
+            if progress is not None:
+                progress(len(chunk))
+        return result
+
     def random_accessible_points(self, rng: np.random.Generator, n: int, margin_m: float = 0.5):
         """n uniform random points in the accessible area, at least margin_m from any wall."""
         area = self.accessible.buffer(-margin_m) if margin_m > 0 else self.accessible

@@ -1,0 +1,188 @@
+"""detect=oracle: detections read from the simulator's ground truth, with a confusion model.
+
+It exists to test and measure everything downstream of vision (never a default). Its class
+probabilities come from a model of a real detector's mistakes: with probability `confusion`
+an appearance of a landmark (a run of frames in which it is visible) peaks on a wrong
+landmark, preferring look-alikes (similar brand colour) and nearby ones, as a detector does.
+"""
+
+from __future__ import annotations
+
+import colorsys
+import hashlib
+import json
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from sweeploc_cli.errors import InputError
+from sweeploc_cli.hookspecs import hookimpl
+from sweeploc_cli.stages import Artifact, Stage
+
+log = logging.getLogger(__name__)
+APPEARANCE_GAP_FRAMES = 5  # a landmark unseen for longer than this starts a new appearance
+LOOKALIKE_HUE_DEG = 25.0
+NEARBY_SCALE_M = 6.0
+
+
+class OracleDetector(Stage):
+    kind = "detect"
+    name = "oracle"
+    version = 1
+    description = "reads truth.json beside a simulated clip (testing only; never a default)"
+    uses = ("video",)
+    default_allowed = False
+    default_conf = {
+        "truth": None,  # path to truth.json; default: beside the video
+        "every_n_frames": 1,  # detection schedule
+        "confusion": 0.0,  # share of landmark appearances that peak on a wrong landmark
+        "confusion_per": "appearance",  # or "detection": each detection decides alone
+        "min_visible": 0.5,  # visible_fraction a board needs to be detected
+        "min_box_px": 8.0,  # smaller boards are missed, as by a real detector
+        "box_noise_px": 1.0,  # std of the box jitter
+        "seed": 0,
+    }
+
+    def truth_path(self, ctx) -> Path:
+        if self.conf["truth"]:
+            return Path(self.conf["truth"])
+        if ctx.video_path is None:
+            raise InputError("detect=oracle needs the video's truth.json; give --set detect.truth")
+        return Path(ctx.video_path).parent / "truth.json"
+
+    def input_digests(self, ctx) -> dict:
+        path = self.truth_path(ctx)
+        if not path.is_file():
+            raise InputError(f"detect=oracle: no ground truth at {path}")
+        return {"truth": hashlib.sha256(path.read_bytes()).hexdigest()}
+
+    def run(self, ctx, upstream) -> Artifact:
+        conf = self.conf
+        if conf["confusion_per"] not in ("appearance", "detection"):
+            raise InputError("detect.confusion_per must be 'appearance' or 'detection'")
+        if not 0 <= float(conf["confusion"]) <= 1:
+            raise InputError("detect.confusion must be between 0 and 1")
+        truth = _read_truth(self.truth_path(ctx), ctx)
+        ids = list(ctx.build.landmark_ids)
+        index = {lm: i for i, lm in enumerate(ids)}
+        rng = np.random.default_rng(int(conf["seed"]))
+        step = max(1, int(conf["every_n_frames"]))
+        frames = [f for f in truth["frames"] if f["index"] % step == 0]
+        rows = _visible_boxes(frames, index, conf)
+        wrong = _confusion_targets(ctx.site, ids, rows, conf, rng)
+        probs = np.zeros((len(rows), len(ids) + 1), np.float32)
+        for n, ((_, true_k, _), wrong_k) in enumerate(zip(rows, wrong, strict=True)):
+            probs[n] = _probabilities(len(ids), true_k, wrong_k, rng)
+        boxes = np.array([r[2] for r in rows], np.float32).reshape(-1, 4)
+        boxes[:, :2] += rng.normal(0, float(conf["box_noise_px"]), (len(boxes), 2))
+        return Artifact(
+            data={
+                "detector": self.name,
+                "landmarks": ids,
+                "background_column": True,
+                "frames_processed": [f["index"] for f in frames],
+                "frame_count": truth["frame_count"],
+                "detections": len(rows),
+                "confused": int(sum(w is not None for w in wrong)),
+            },
+            arrays={
+                "frame_index": np.array([r[0] for r in rows], np.int32),
+                "box_xywh": boxes,
+                "score": (1.0 - probs[:, -1]).astype(np.float32),
+                "probs": probs.astype(np.float32),
+            },
+        )
+
+
+def _read_truth(path: Path, ctx) -> dict:
+    try:
+        truth = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise InputError(f"detect=oracle: cannot read {path}: {exc}") from None
+    if truth.get("schema") != "sweeploc.truth" or "frames" not in truth:
+        raise InputError(f"detect=oracle: {path} is not a simulator truth.json with frames")
+    if ctx.video is not None and truth.get("frame_count") != ctx.video.info.frame_count:
+        raise InputError(
+            f"detect=oracle: {path} describes {truth.get('frame_count')} frames but the video "
+            f"has {ctx.video.info.frame_count}: it belongs to another clip"
+        )
+    return truth
+
+
+def _visible_boxes(frames, index, conf) -> list[tuple[int, int, list[float]]]:
+    """(frame, landmark column, box) of every board a detector could see, in frame order."""
+    rows = []
+    for frame in frames:
+        for board in frame["landmarks"]:
+            x, y, w, h = board["box_xywh"]
+            if board["visible_fraction"] < conf["min_visible"]:
+                continue
+            if min(w, h) < conf["min_box_px"] or board["landmark"] not in index:
+                continue
+            rows.append((frame["index"], index[board["landmark"]], [x, y, w, h]))
+    return rows
+
+
+def _confusion_targets(site, ids, rows, conf, rng) -> list[int | None]:
+    """Per detection, the wrong landmark it peaks on, or None when it is right."""
+    rate = float(conf["confusion"])
+    if rate <= 0 or len(ids) < 2:
+        return [None] * len(rows)
+    affinity = _confusability(site, ids)
+    targets: list[int | None] = []
+    last_seen: dict[int, tuple[int, int | None]] = {}  # landmark -> (last frame, its target)
+    for frame, k, _ in rows:
+        previous = last_seen.get(k)
+        if (
+            conf["confusion_per"] == "appearance"
+            and previous is not None
+            and (frame - previous[0] <= APPEARANCE_GAP_FRAMES)
+        ):
+            target = previous[1]  # the same appearance keeps its (mis)identification
+        else:
+            target = int(rng.choice(len(ids), p=affinity[k])) if rng.random() < rate else None
+        last_seen[k] = (frame, target)
+        targets.append(target)
+    return targets
+
+
+def _confusability(site, ids) -> np.ndarray:
+    """(K, K) row-stochastic: which wrong landmark a detector mistakes each one for."""
+    xy = np.array([lm.xy_m for lm in site.landmarks], float)
+    hues = np.array([_hue_deg(lm) for lm in site.landmarks])
+    distance = np.linalg.norm(xy[:, None] - xy[None], axis=-1)
+    hue_gap = np.abs((hues[:, None] - hues[None] + 180) % 360 - 180)
+    weight = np.exp(-distance / NEARBY_SCALE_M) + 2.0 * (hue_gap < LOOKALIKE_HUE_DEG) + 0.05
+    np.fill_diagonal(weight, 0.0)
+    return weight / weight.sum(axis=1, keepdims=True)
+
+
+def _hue_deg(landmark) -> float:
+    color = landmark.logo.color
+    if not color and landmark.logo.slug:
+        from sweeploc_cli.logos import brand_icon
+
+        icon = brand_icon(landmark.logo.slug)
+        color = f"#{icon.hex}" if icon is not None else None
+    if not color:
+        return 0.0
+    r, g, b = (int(color[i : i + 2], 16) / 255 for i in (1, 3, 5))
+    return colorsys.rgb_to_hsv(r, g, b)[0] * 360
+
+
+def _probabilities(k_count: int, true_k: int, wrong_k: int | None, rng) -> np.ndarray:
+    """K landmark probabilities plus background, peaking on wrong_k if given, else true_k."""
+    probs = rng.dirichlet(np.full(k_count + 1, 0.3)) * 0.15
+    peak = rng.uniform(0.45, 0.9)
+    if wrong_k is None:
+        probs[true_k] += peak
+    else:
+        probs[wrong_k] += peak
+        probs[true_k] += rng.uniform(0.05, 0.3) * (1 - peak)  # the right one is often runner-up
+    return (probs / probs.sum()).astype(np.float32)
+
+
+@hookimpl
+def sweeploc_register_stages(register):
+    register(OracleDetector)

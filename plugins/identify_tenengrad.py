@@ -1,0 +1,144 @@
+"""identify=tenengrad (paper 4.3): one observation per ROI sequence.
+
+For each sequence: the Tenengrad sharpness of every ROI (eq. 2-4, Sobel on the real frame),
+the sequence's landmark probabilities eta (eq. 5-6) with sharpness weights normalised to sum
+to one, the key frame (ROI centre nearest the image centre) and the bearing there: the compass
+heading at the frame time plus the ROI centre's angle off the optical axis.
+
+Why the weights are normalised (see docs/stages.md): raw Tenengrad values are in the
+hundreds to thousands, so eq. 6 with raw weights makes every softmax in eq. 5 one-hot. With
+weights summing to one, `combine="log"` (the default) takes eta = softmax(sum_i w_i log p_i),
+a sharpness-weighted geometric mean of the ROI distributions: as confident as one ROI, led
+by the sharp ones. `combine="linear"` is eq. 6 on probabilities (a weighted mean), renormalised.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+from sweeploc_cli.hookspecs import hookimpl
+from sweeploc_cli.stages import Artifact, Stage
+
+EPS = 1e-6
+
+
+class TenengradIdentifier(Stage):
+    kind = "identify"
+    name = "tenengrad"
+    version = 1
+    description = "sharpness-weighted landmark probabilities, key frame and bearing per sequence"
+    uses = ("video", "compass", "camera")
+    default_conf = {
+        "combine": "log",  # or "linear" (eq. 6 on probabilities)
+        "compass_smooth_s": 0.15,  # local linear fit of the compass around the key frame
+        "min_rois": 2,  # shorter sequences are too weak to identify
+        "drop_border_keyframes": True,  # a box cut by the image edge has a biased centre
+    }
+
+    def run(self, ctx, upstream) -> Artifact:
+        track = upstream["track"]
+        ids = track.data["landmarks"]
+        arrays = track.arrays
+        sharpness = _tenengrad_all(ctx, arrays["frame_index"], arrays["box_xywh"])
+        width = ctx.camera.width
+        observations, etas = [], []
+        for seq in np.unique(arrays["sequence"]):
+            rows = np.flatnonzero(arrays["sequence"] == seq)
+            if len(rows) < int(self.conf["min_rois"]):
+                continue
+            boxes = arrays["box_xywh"][rows].astype(float)
+            centres = boxes[:, :2] + boxes[:, 2:] / 2
+            key = rows[
+                np.argmin(np.hypot(centres[:, 0] - ctx.camera.cx, centres[:, 1] - ctx.camera.cy))
+            ]
+            kx, ky, kw, kh = arrays["box_xywh"][key].astype(float)
+            if self.conf["drop_border_keyframes"] and (kx <= 1 or kx + kw >= width - 1):
+                continue
+            eta = _eta(arrays["probs"][rows], sharpness[rows], self.conf["combine"])
+            frame = int(arrays["frame_index"][key])
+            t_s = frame / ctx.video.info.fps
+            heading = float(
+                ctx.compass.heading_at(np.array([t_s]), smooth_s=self.conf["compass_smooth_s"])[0]
+            )
+            offset = math.degrees(math.atan2(kx + kw / 2 - ctx.camera.cx, ctx.camera.focal_px))
+            top = np.argsort(eta)[::-1][:3]
+            observations.append(
+                {
+                    "sequence": int(seq),
+                    "key_frame": frame,
+                    "t_s": round(t_s, 4),
+                    "heading_deg": round(heading % 360, 3),
+                    "offset_deg": round(offset, 3),
+                    "bearing_deg": round((heading + offset) % 360, 3),
+                    "box_xywh": [round(float(v), 1) for v in (kx, ky, kw, kh)],
+                    "roi_count": int(len(rows)),
+                    "sharpness_key": round(float(sharpness[key]), 2),
+                    "top": [[ids[i], round(float(eta[i]), 4)] for i in top],
+                }
+            )
+            etas.append(eta)
+        order = np.argsort([o["t_s"] for o in observations], kind="stable")
+        observations = [observations[i] for i in order]
+        eta_array = np.array([etas[i] for i in order], np.float32).reshape(-1, len(ids))
+        duration = (ctx.video.info.frame_count - 1) / ctx.video.info.fps
+        return Artifact(
+            data={
+                "landmarks": ids,
+                "direction": ctx.compass.direction(0.0, duration),
+                "combine": self.conf["combine"],
+                "observations": observations,
+            },
+            arrays={"eta": eta_array, "sharpness": sharpness.astype(np.float32)},
+        )
+
+
+def tenengrad(gray: np.ndarray) -> float:
+    """Mean squared Sobel gradient magnitude (eq. 3-4) of a grayscale patch."""
+    if gray.shape[0] < 3 or gray.shape[1] < 3:
+        return 0.0
+    gx = cv2.Sobel(gray, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(gray, cv2.CV_32F, 0, 1, ksize=3)
+    return float(np.mean(gx * gx + gy * gy))
+
+
+def _tenengrad_all(ctx, frame_index: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """Sharpness of every ROI, reading each needed frame once, in order."""
+    result = np.zeros(len(frame_index))
+    by_frame: dict[int, list[int]] = {}
+    for row, frame in enumerate(frame_index):
+        by_frame.setdefault(int(frame), []).append(row)
+    for index, _, image in ctx.frames(sorted(by_frame)):
+        gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+        h, w = gray.shape
+        for row in by_frame[index]:
+            x, y, bw, bh = boxes[row]
+            x0, y0 = max(0, int(round(x))), max(0, int(round(y)))
+            x1, y1 = min(w, int(round(x + bw))), min(h, int(round(y + bh)))
+            if x1 > x0 and y1 > y0:
+                result[row] = tenengrad(gray[y0:y1, x0:x1])
+    return result
+
+
+def _eta(probs: np.ndarray, sharpness: np.ndarray, combine: str) -> np.ndarray:
+    """Sequence probability over the K landmarks (background column dropped) from its ROIs."""
+    landmark_probs = probs[:, :-1].astype(float)
+    landmark_probs /= np.maximum(landmark_probs.sum(axis=1, keepdims=True), EPS)
+    total = sharpness.sum()
+    weights = sharpness / total if total > 0 else np.full(len(sharpness), 1 / len(sharpness))
+    if combine == "linear":
+        eta = weights @ landmark_probs
+        return eta / eta.sum()
+    if combine != "log":
+        raise ValueError(f"identify.combine must be 'log' or 'linear', not {combine!r}")
+    logits = weights @ np.log(landmark_probs + EPS)
+    logits -= logits.max()
+    eta = np.exp(logits)
+    return eta / eta.sum()
+
+
+@hookimpl
+def sweeploc_register_stages(register):
+    register(TenengradIdentifier)

@@ -1,0 +1,123 @@
+"""track=iou: link detections across frames into ROI sequences by box overlap.
+
+The camera turns fast (a board moves tens of pixels per frame), so each open track's box is
+first moved by the compass's heading change between the two frames (a pure rotation moves a
+point at angle a off the optical axis to a - dh), then matched to the new detections by IoU
+with the Hungarian assignment (scipy).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from sweeploc_cli.hookspecs import hookimpl
+from sweeploc_cli.stages import Artifact, Stage
+
+
+class IouTracker(Stage):
+    kind = "track"
+    name = "iou"
+    version = 1
+    description = "links detections by IoU after compass-predicted motion"
+    uses = ("compass", "camera")
+    default_conf = {
+        "min_iou": 0.2,
+        "max_gap_frames": 6,  # a track survives this many frames without a match
+        "same_class": True,  # only link boxes whose top landmark agrees, unless they overlap well
+    }
+
+    def run(self, ctx, upstream) -> Artifact:
+        det = upstream["detect"].arrays
+        frame_index = det["frame_index"]
+        boxes = det["box_xywh"].astype(float)
+        probs = det["probs"]
+        order = np.argsort(frame_index, kind="stable")
+        fps = ctx.video.info.fps if ctx.video is not None else 30.0
+        seq = np.full(len(frame_index), -1, np.int32)
+        open_tracks: list[dict] = []
+        next_id = 0
+        for frame in np.unique(frame_index):
+            rows = order[frame_index[order] == frame]
+            open_tracks = [
+                t for t in open_tracks if frame - t["frame"] <= self.conf["max_gap_frames"]
+            ]
+            predicted = np.array(
+                [_predict(t["box"], t["frame"], frame, fps, ctx) for t in open_tracks]
+            ).reshape(-1, 4)
+            cost = 1.0 - _iou(predicted, boxes[rows])
+            if self.conf["same_class"] and len(open_tracks) and len(rows):
+                top_new = probs[rows, :-1].argmax(axis=1)
+                top_old = np.array([t["top"] for t in open_tracks])
+                differ = top_old[:, None] != top_new[None, :]
+                cost = np.where(differ & (cost > 0.5), 1.0, cost)
+            matched_rows = set()
+            if cost.size:
+                for ti, ri in zip(*linear_sum_assignment(cost), strict=True):
+                    if 1.0 - cost[ti, ri] >= self.conf["min_iou"]:
+                        track, row = open_tracks[ti], rows[ri]
+                        seq[row] = track["id"]
+                        track.update(box=boxes[row], frame=frame, top=probs[row, :-1].argmax())
+                        matched_rows.add(ri)
+            for ri, row in enumerate(rows):
+                if ri not in matched_rows:
+                    seq[row] = next_id
+                    open_tracks.append(
+                        {
+                            "id": next_id,
+                            "box": boxes[row],
+                            "frame": frame,
+                            "top": probs[row, :-1].argmax(),
+                        }
+                    )
+                    next_id += 1
+        keep = order[seq[order] >= 0]
+        return Artifact(
+            data={
+                "tracker": self.name,
+                "sequences": int(next_id),
+                "landmarks": upstream["detect"].data["landmarks"],
+            },
+            arrays={
+                "sequence": seq[keep],
+                "frame_index": frame_index[keep].astype(np.int32),
+                "box_xywh": boxes[keep].astype(np.float32),
+                "probs": probs[keep],
+                "score": det["score"][keep],
+            },
+        )
+
+
+def _predict(box, from_frame, to_frame, fps, ctx) -> np.ndarray:
+    """The box moved by the camera's rotation between two frames (unchanged without a compass)."""
+    if ctx.compass is None or ctx.camera is None:
+        return np.asarray(box, float)
+    h0, h1 = ctx.compass.heading_at(np.array([from_frame, to_frame]) / fps)
+    turn = np.radians((h1 - h0 + 180) % 360 - 180)
+    f, cx = ctx.camera.focal_px, ctx.camera.cx
+    x, y, w, h = box
+    angle = np.arctan2(x + w / 2 - cx, f) - turn
+    if abs(angle) >= np.pi / 2 - 0.05:
+        return np.array([x, y, w, h], float)
+    centre = cx + f * np.tan(angle)
+    return np.array([centre - w / 2, y, w, h], float)
+
+
+def _iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(len(a), len(b)) intersection over union of xywh boxes."""
+    if not len(a) or not len(b):
+        return np.zeros((len(a), len(b)))
+    ax0, ay0 = a[:, None, 0], a[:, None, 1]
+    ax1, ay1 = ax0 + a[:, None, 2], ay0 + a[:, None, 3]
+    bx0, by0 = b[None, :, 0], b[None, :, 1]
+    bx1, by1 = bx0 + b[None, :, 2], by0 + b[None, :, 3]
+    iw = np.clip(np.minimum(ax1, bx1) - np.maximum(ax0, bx0), 0, None)
+    ih = np.clip(np.minimum(ay1, by1) - np.maximum(ay0, by0), 0, None)
+    inter = iw * ih
+    union = a[:, None, 2] * a[:, None, 3] + b[None, :, 2] * b[None, :, 3] - inter
+    return inter / np.maximum(union, 1e-9)
+
+
+@hookimpl
+def sweeploc_register_stages(register):
+    register(IouTracker)

@@ -1,0 +1,267 @@
+"""`sweeploc build-site`: compute, save and find the offline products of a site.
+
+Products are cached by content: the key is the site's content hash (site.json and every logo
+image it references) plus the build parameters and BUILD_VERSION, so editing the site or
+changing a parameter makes `locate` ask for a rebuild instead of using stale tables.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import shapely
+
+from . import __version__
+from .artifacts import write_json_atomic
+from .errors import InputError
+from .site import Site, site_json_path
+from .site_build import SiteBuild
+
+log = logging.getLogger(__name__)
+
+SCHEMA = "sweeploc.site_build"
+SCHEMA_VERSION = 1
+BUILD_VERSION = 1  # bump when the products change for the same site and parameters
+DEFAULT_SWEEPS = 16_000  # N_s of the paper (Table 4)
+DEFAULT_GRID_STEP_M = 0.5
+DEFAULT_SEED = 0
+MANIFEST = "build.json"
+
+
+def site_content_hash(site: Site) -> str:
+    """sha256 over site.json and the logo images it references."""
+    digest = hashlib.sha256(site_json_path(site.folder).read_bytes())
+    for lm in site.landmarks:
+        if lm.logo.path is not None:
+            digest.update(lm.id.encode())
+            digest.update(Path(lm.logo.path).read_bytes())
+    return digest.hexdigest()
+
+
+def build_params(sweeps: int, grid_step_m: float, seed: int) -> dict:
+    return {
+        "build_version": BUILD_VERSION,
+        "sweeps": int(sweeps),
+        "grid_step_m": float(grid_step_m),
+        "seed": int(seed),
+    }
+
+
+def accessible_grid(site: Site, step_m: float) -> np.ndarray:
+    """(C, 2) centres of the step_m cells whose centre is accessible."""
+    minx, miny, maxx, maxy = site.accessible_area.bounds
+    xs = np.arange(minx + step_m / 2, maxx, step_m)
+    ys = np.arange(miny + step_m / 2, maxy, step_m)
+    gx, gy = np.meshgrid(xs, ys)
+    points = np.stack([gx.ravel(), gy.ravel()], axis=1)
+    return points[shapely.contains_xy(site.accessible_area, points[:, 0], points[:, 1])]
+
+
+def compute_site_build(
+    site: Site,
+    sweeps: int = DEFAULT_SWEEPS,
+    grid_step_m: float = DEFAULT_GRID_STEP_M,
+    seed: int = DEFAULT_SEED,
+    progress=None,
+) -> SiteBuild:
+    """Simulate the sweeps for the HMM transitions and tabulate visibility on a grid.
+
+    progress(step_name, done, total) is called as work completes.
+    """
+    from .hmm import simulate_sweep_counts
+
+    geometry = site.geometry
+    grid = accessible_grid(site, grid_step_m)
+    if not len(grid):
+        raise InputError(f"{site.name}: no accessible cell of {grid_step_m} m")
+    report = _reporter(progress, "visibility grid", len(grid))
+    visible = geometry.visibility_matrix(grid, progress=report)
+    # Two landmarks are "in line of sight of each other" (eq. 27) when one can see both.
+    covisible = (visible.T.astype(np.int32) @ visible.astype(np.int32)) > 0
+    rng = np.random.default_rng(seed)
+    report = _reporter(progress, "simulated sweeps", sweeps)
+    counts = simulate_sweep_counts(geometry, sweeps, rng, progress=report)
+    return SiteBuild(
+        site=site,
+        site_hash=site_content_hash(site),
+        landmark_ids=[lm.id for lm in site.landmarks],
+        landmark_xy=geometry.landmark_xy.copy(),
+        transition_counts_cw=np.asarray(counts, np.int64),
+        covisible=covisible,
+        grid_xy=grid,
+        grid_visible=visible,
+        grid_step_m=float(grid_step_m),
+        sweeps=int(sweeps),
+    )
+
+
+def _reporter(progress, name: str, total: int):
+    if progress is None:
+        return None
+    state = {"done": 0}
+
+    def advance(k: int) -> None:
+        state["done"] += k
+        progress(name, state["done"], total)
+
+    progress(name, 0, total)
+    return advance
+
+
+# -- where builds live -----------------------------------------------------------------------
+
+
+def default_build_dirs(site: Site) -> list[Path]:
+    """SITE/build first; a per-user cache folder for sites in read-only places."""
+    cache_root = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    return [site.folder / "build", cache_root / "sweeploc" / "sites" / site.name]
+
+
+def save_site_build(build: SiteBuild, folder: Path, params: dict, elapsed_s: float) -> Path:
+    """Write the products, then the manifest last (its presence means a complete build)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / MANIFEST).unlink(missing_ok=True)
+    _save_npz(folder / "transitions.npz", counts_cw=build.transition_counts_cw)
+    _save_npz(
+        folder / "visibility.npz",
+        grid_xy=build.grid_xy,
+        grid_visible=build.grid_visible,
+        covisible=build.covisible,
+    )
+    manifest = {
+        "schema": SCHEMA,
+        "schema_version": SCHEMA_VERSION,
+        "generator": f"sweeploc {__version__} build-site",
+        "site": build.site.name,
+        "site_hash": build.site_hash,
+        "params": params,
+        "landmark_ids": build.landmark_ids,
+        "grid_cells": int(len(build.grid_xy)),
+        "elapsed_s": round(elapsed_s, 2),
+        "files": ["transitions.npz", "visibility.npz"],
+    }
+    write_json_atomic(folder / MANIFEST, manifest)
+    return folder
+
+
+def _save_npz(path: Path, **arrays) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".npz", dir=path.parent)
+    os.close(fd)
+    try:
+        np.savez_compressed(tmp, **arrays)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def find_site_build(site: Site, folders: list[Path] | None = None) -> tuple[Path | None, str]:
+    """(folder, "") of a current build, or (None, why not) when there is none."""
+    site_hash = site_content_hash(site)
+    why = f"site {site.name} has not been built; run `sweeploc build-site {site.folder}`"
+    for folder in folders or default_build_dirs(site):
+        manifest = _read_manifest(folder)
+        if manifest is None:
+            continue
+        if manifest.get("site_hash") != site_hash:
+            why = (
+                f"site {site.name} changed since it was built; "
+                f"run `sweeploc build-site {site.folder}` again"
+            )
+            continue
+        if manifest.get("params", {}).get("build_version") != BUILD_VERSION:
+            why = f"the build of site {site.name} is from an older sweeploc; rebuild it"
+            continue
+        return folder, ""
+    return None, why
+
+
+def _read_manifest(folder: Path) -> dict | None:
+    try:
+        manifest = json.loads((folder / MANIFEST).read_text())
+    except (OSError, ValueError):
+        return None
+    if manifest.get("schema") != SCHEMA or manifest.get("schema_version") != SCHEMA_VERSION:
+        return None
+    return manifest
+
+
+def load_site_build(site: Site, folders: list[Path] | None = None) -> SiteBuild:
+    """The current build of `site`, or an InputError saying how to make one."""
+    folder, why = find_site_build(site, folders)
+    if folder is None:
+        raise InputError(why)
+    manifest = _read_manifest(folder)
+    try:
+        with np.load(folder / "transitions.npz", allow_pickle=False) as t:
+            counts = t["counts_cw"]
+        with np.load(folder / "visibility.npz", allow_pickle=False) as v:
+            grid_xy, grid_visible, covisible = v["grid_xy"], v["grid_visible"], v["covisible"]
+    except (OSError, KeyError, ValueError) as exc:
+        raise InputError(f"site build in {folder} is damaged ({exc}); rebuild it") from None
+    if manifest["landmark_ids"] != [lm.id for lm in site.landmarks]:
+        raise InputError(f"site build in {folder} does not match the site; rebuild it")
+    return SiteBuild(
+        site=site,
+        site_hash=manifest["site_hash"],
+        landmark_ids=list(manifest["landmark_ids"]),
+        landmark_xy=site.geometry.landmark_xy.copy(),
+        transition_counts_cw=counts,
+        covisible=covisible,
+        grid_xy=grid_xy,
+        grid_visible=grid_visible,
+        grid_step_m=float(manifest["params"]["grid_step_m"]),
+        sweeps=int(manifest["params"]["sweeps"]),
+    )
+
+
+def build_site(
+    site: Site,
+    out: Path | None = None,
+    sweeps: int = DEFAULT_SWEEPS,
+    grid_step_m: float = DEFAULT_GRID_STEP_M,
+    seed: int = DEFAULT_SEED,
+    force: bool = False,
+    progress=None,
+) -> tuple[Path, bool]:
+    """Build (or reuse) the site's products; returns (folder, reused)."""
+    params = build_params(sweeps, grid_step_m, seed)
+    folders = [Path(out)] if out is not None else default_build_dirs(site)
+    if not force:
+        folder, _ = find_site_build(site, folders)
+        if folder is not None and _read_manifest(folder).get("params") == params:
+            return folder, True
+    target = _writable_folder(folders)
+    started = time.perf_counter()
+    build = compute_site_build(site, sweeps, grid_step_m, seed, progress)
+    # Compute into a staging folder so an interrupted build never looks complete.
+    staging = Path(tempfile.mkdtemp(prefix=".partial-build-", dir=target.parent))
+    try:
+        save_site_build(build, staging, params, time.perf_counter() - started)
+        if target.exists():
+            shutil.rmtree(target)
+        os.replace(staging, target)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return target, False
+
+
+def _writable_folder(folders: list[Path]) -> Path:
+    for folder in folders:
+        try:
+            folder.parent.mkdir(parents=True, exist_ok=True)
+            probe = tempfile.NamedTemporaryFile(dir=folder.parent, prefix=".write-test-")
+            probe.close()
+            return folder
+        except OSError:
+            log.info("cannot write a build under %s; trying the next place", folder.parent)
+    raise InputError(f"cannot write the site build to any of: {', '.join(map(str, folders))}")

@@ -1,0 +1,114 @@
+"""What every command shares: the consoles, argument types, progress bars and output helpers."""
+
+from __future__ import annotations
+
+import json
+
+import click
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+from .errors import SiteError
+
+stderr = Console(stderr=True)
+stdout = Console()
+
+
+# -- argument types -------------------------------------------------------------------------
+
+
+class PairType(click.ParamType):
+    """`count` numbers joined by `sep`, e.g. --at 12.5,3 or --size 800x600."""
+
+    def __init__(self, sep: str, cast, label: str, count: int = 2):
+        self.sep, self.cast, self.name, self.count = sep, cast, label, count
+
+    def convert(self, value, param, ctx):
+        if isinstance(value, tuple):
+            return value
+        parts = str(value).lower().split(self.sep)
+        try:
+            if len(parts) != self.count:
+                raise ValueError
+            return tuple(self.cast(p) for p in parts)
+        except ValueError:
+            self.fail(f"expected {self.name}, got {value!r}", param, ctx)
+
+
+AT = PairType(",", float, "X,Y in metres")
+SIZE = PairType("x", int, "WIDTHxHEIGHT in pixels")
+PRIOR = PairType(",", float, "X,Y,RADIUS in metres", count=3)
+
+
+class StageChoice(click.ParamType):
+    """--stage KIND=NAME."""
+
+    name = "KIND=NAME"
+
+    def convert(self, value, param, ctx):
+        if isinstance(value, tuple):
+            return value
+        kind, sep, impl = str(value).partition("=")
+        if not sep or not kind or not impl:
+            self.fail(f"expected KIND=NAME (e.g. filter=argmax), got {value!r}", param, ctx)
+        return kind.strip(), impl.strip()
+
+
+class StageSetting(click.ParamType):
+    """--set KIND.KEY=VALUE; VALUE is read as JSON when it parses (numbers, true, null)."""
+
+    name = "KIND.KEY=VALUE"
+
+    def convert(self, value, param, ctx):
+        if isinstance(value, tuple):
+            return value
+        target, sep, raw = str(value).partition("=")
+        kind, dot, key = target.partition(".")
+        if not sep or not dot or not kind or not key:
+            self.fail(
+                f"expected KIND.KEY=VALUE (e.g. detect.confusion=0.15), got {value!r}", param, ctx
+            )
+        try:
+            parsed = json.loads(raw)
+        except ValueError:
+            parsed = raw
+        return kind.strip(), key.strip(), parsed
+
+
+def group_settings(settings) -> dict[str, dict]:
+    grouped: dict[str, dict] = {}
+    for kind, key, value in settings:
+        grouped.setdefault(kind, {})[key] = value
+    return grouped
+
+
+def progress_bar() -> Progress:
+    return Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeRemainingColumn(),
+        console=stderr,
+        transient=False,
+    )
+
+
+def load_site_or_fail(path):
+    from .site import load_site
+
+    try:
+        return load_site(path)
+    except SiteError as exc:
+        if len(exc.problems) > 1:
+            raise SiteError(
+                exc.path,
+                [
+                    f"{exc.problems[0]} (and {len(exc.problems) - 1} more; "
+                    f"run `sweeploc validate-site {path}`)"
+                ],
+            ) from None
+        raise
+
+
+def emit_json(obj) -> None:
+    click.echo(json.dumps(obj, indent=1, allow_nan=False, ensure_ascii=False))

@@ -1,0 +1,378 @@
+"""Commands of the localization pipeline: stages, build-site, locate, run-stage, triangulate."""
+
+from __future__ import annotations
+
+import logging
+import sys
+from pathlib import Path
+
+import click
+from rich.table import Table
+
+from .cli_common import (
+    PRIOR,
+    StageChoice,
+    StageSetting,
+    emit_json,
+    group_settings,
+    load_site_or_fail,
+    progress_bar,
+    stderr,
+    stdout,
+)
+from .errors import InputError
+
+log = logging.getLogger(__name__)
+
+
+def stage_options(func):
+    """--stage, --set: shared by locate, run-stage and triangulate."""
+    func = click.option(
+        "--set",
+        "settings",
+        type=StageSetting(),
+        multiple=True,
+        help="Stage setting KIND.KEY=VALUE (repeatable), e.g. detect.confusion=0.15.",
+    )(func)
+    return click.option(
+        "--stage",
+        "choices",
+        type=StageChoice(),
+        multiple=True,
+        help="Stage implementation KIND=NAME (repeatable), e.g. filter=argmax.",
+    )(func)
+
+
+def output_options(func):
+    func = click.option("--plot", type=click.Path(path_type=Path), help="Write a floor-plan PNG.")(
+        func
+    )
+    return click.option("--json", "as_json", is_flag=True, help="Print location.json.")(func)
+
+
+def register(cli: click.Group) -> None:
+    cli.add_command(stages_cmd)
+    cli.add_command(build_site_cmd)
+    cli.add_command(locate_cmd)
+    cli.add_command(run_stage_cmd)
+    cli.add_command(triangulate_cmd)
+
+
+# -- stages ----------------------------------------------------------------------------------
+
+
+@click.command("stages")
+@click.option("--json", "as_json", is_flag=True)
+def stages_cmd(as_json: bool) -> None:
+    """List every registered stage implementation, per kind."""
+    from .pipeline import default_stage
+    from .plugins import stage_registry
+    from .stages import KINDS
+
+    registry = stage_registry()
+    rows = []
+    for kind in KINDS:
+        try:
+            default = default_stage(registry, kind)
+        except InputError:
+            default = None
+        for name in registry.names(kind):
+            cls = registry.get(kind, name)
+            rows.append(
+                {
+                    "kind": kind,
+                    "name": name,
+                    "version": cls.version,
+                    "default": name == default,
+                    "description": cls.description,
+                    "module": cls.__module__,
+                    "conf": cls.default_conf,
+                }
+            )
+    if as_json:
+        emit_json({"stages": rows})
+        return
+    table = Table(title="stage implementations (* = default)")
+    for col in ("kind", "name", "v", "description", "settings"):
+        table.add_column(col)
+    for r in rows:
+        name = f"{r['name']} *" if r["default"] else r["name"]
+        table.add_row(r["kind"], name, str(r["version"]), r["description"], ", ".join(r["conf"]))
+    stdout.print(table)
+
+
+# -- build-site ------------------------------------------------------------------------------
+
+
+@click.command("build-site")
+@click.argument("site", type=click.Path(path_type=Path))
+@click.option(
+    "--sweeps",
+    type=click.IntRange(min=100),
+    default=16_000,
+    show_default=True,
+    help="Simulated sweeps for the HMM transitions (N_s).",
+)
+@click.option(
+    "--grid-step-m",
+    type=click.FloatRange(min=0.1, max=5),
+    default=0.5,
+    show_default=True,
+    help="Cell size of the visibility grid.",
+)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--force", is_flag=True, help="Rebuild even if a current build exists.")
+@click.option("--json", "as_json", is_flag=True)
+def build_site_cmd(site, sweeps, grid_step_m, seed, force, as_json) -> None:
+    """Validate a site and compute its HMM transitions and visibility tables (cached)."""
+    from .build import build_site
+
+    loaded = load_site_or_fail(site)
+    with progress_bar() as bar:
+        tasks = {}
+
+        def report(step, done, total):
+            if step not in tasks:
+                tasks[step] = bar.add_task(step, total=total)
+            bar.update(tasks[step], completed=done)
+
+        folder, reused = build_site(loaded, None, sweeps, grid_step_m, seed, force, report)
+    summary = {"site": loaded.name, "build": str(folder), "reused": reused, "sweeps": sweeps}
+    if as_json:
+        emit_json(summary)
+    else:
+        verb = "up to date" if reused else "built"
+        stdout.print(f"site {loaded.name} {verb}: {folder}")
+
+
+# -- locate ----------------------------------------------------------------------------------
+
+
+@click.command("locate")
+@click.argument("video", type=click.Path(path_type=Path))
+@click.argument("compass", type=click.Path(path_type=Path))
+@click.option("--site", type=click.Path(path_type=Path), required=True)
+@stage_options
+@click.option(
+    "--work",
+    type=click.Path(path_type=Path),
+    help="Run folder for the stage artifacts (default VIDEO_STEM.sweeploc beside it).",
+)
+@click.option("--force", "force", multiple=True, help="Rerun this stage kind (repeatable).")
+@click.option(
+    "--compass-offset-s",
+    type=float,
+    default=0.0,
+    show_default=True,
+    help="Added to compass times to put them on the video's clock.",
+)
+@click.option("--prior", type=PRIOR, help="Rough position X,Y,RADIUS (m), e.g. from Wi-Fi.")
+@click.option(
+    "--hfov-deg",
+    type=click.FloatRange(min=5, max=170),
+    help="Camera field of view (default the site's camera).",
+)
+@output_options
+def locate_cmd(
+    video,
+    compass,
+    site,
+    choices,
+    settings,
+    work,
+    force,
+    compass_offset_s,
+    prior,
+    hfov_deg,
+    as_json,
+    plot,
+) -> None:
+    """Localize one sweep: VIDEO plus its COMPASS log on the floor plan of SITE."""
+    from .context import Prior
+    from .pipeline import Query, open_context, resolve_selection
+    from .plugins import stage_registry
+    from .stages import KINDS
+    from .workspace import Workspace
+
+    for kind in force:
+        if kind not in KINDS:
+            raise InputError(f"--force {kind}: unknown stage kind; choose from {', '.join(KINDS)}")
+    registry = stage_registry()
+    selection = resolve_selection(registry, dict(choices), group_settings(settings))
+    query = Query(
+        site, video, compass, compass_offset_s, Prior(*prior) if prior else None, hfov_deg
+    )
+    ctx = open_context(query)
+    workspace = Workspace(work or Path(video).with_suffix(".sweeploc"))
+    _check_workspace(workspace, query)
+    workspace.write_run({"query": query.as_dict(), "selection": vars(selection)})
+    _run_and_report(ctx, selection, workspace, registry, KINDS, set(force), (), as_json, plot)
+
+
+def _check_workspace(workspace, query) -> None:
+    """A run folder belongs to one query; refuse to mix another's artifacts into it."""
+    from .pipeline import Query
+
+    if not workspace.run_json.exists():
+        return
+    previous = Query.from_dict(workspace.read_run()["query"])
+    if previous.video and query.video and Path(previous.video) != Path(query.video).resolve():
+        raise InputError(
+            f"run folder {workspace.root} belongs to {previous.video}; choose another --work"
+        )
+
+
+def _run_and_report(
+    ctx, selection, workspace, registry, kinds, force, require_cached, as_json, plot, upstream=None
+) -> None:
+    from .artifacts import write_json_atomic
+    from .pipeline import run_pipeline
+
+    with progress_bar() as bar:
+        task = bar.add_task("localizing", total=len(kinds))
+
+        def tell(kind, status):
+            bar.update(task, description=f"{kind}: {status}")
+            if status != "running":
+                bar.advance(task)
+
+        result = run_pipeline(
+            ctx, selection, workspace, registry, kinds, force, require_cached, upstream, tell
+        )
+    location = dict(result.artifacts["locate"].data)
+    location["timings_s"] = result.timings()
+    location["stages"] = {
+        k: {"impl": r.impl, "key": r.key[:8], "cached": r.cached} for k, r in result.records.items()
+    }
+    if workspace is not None:
+        write_json_atomic(workspace.location_json, location)
+    if plot is not None:
+        from .plot import plot_location
+
+        plot_location(ctx, result.artifacts, location, plot)
+    if as_json:
+        emit_json(location)
+    else:
+        _print_location(ctx, location)
+    if not location.get("success"):
+        stderr.print(
+            f"[bold red]Error:[/] not localized: {location.get('reason')}",
+            highlight=False,
+            soft_wrap=True,
+        )
+        sys.exit(1)
+
+
+def _print_location(ctx, loc: dict) -> None:
+    names = {lm.id: lm.name for lm in ctx.site.landmarks}
+    if loc.get("landmarks"):
+        table = Table(title="landmarks used")
+        for col in ("id", "name", "bearing (deg)", "residual (deg)", "inlier"):
+            table.add_column(col)
+        for lm in loc["landmarks"]:
+            residual = lm.get("residual_deg")
+            table.add_row(
+                lm["id"],
+                names.get(lm["id"], ""),
+                f"{lm['bearing_deg']:.1f}",
+                "" if residual is None else f"{residual:+.1f}",
+                "yes" if lm.get("inlier", True) else "no",
+            )
+        stdout.print(table)
+    if loc.get("success"):
+        x, y = loc["xy_m"]
+        extra = ""
+        if loc.get("compass_bias_deg") is not None:
+            extra += f", compass bias {loc['compass_bias_deg']:+.1f} deg"
+        if loc.get("crb_m") is not None:
+            extra += f", CRB {loc['crb_m']:.2f} m"
+        stdout.print(f"position ({x:.2f}, {y:.2f}) m +- {loc['uncertainty_m']:.2f} m{extra}")
+    t = loc["timings_s"]
+    stdout.print("time: " + ", ".join(f"{k} {v:.3f} s" for k, v in t.items()))
+
+
+# -- run-stage -------------------------------------------------------------------------------
+
+
+@click.command("run-stage")
+@click.argument("kind", type=click.Choice(["detect", "track", "identify", "filter", "locate"]))
+@click.argument("run", type=click.Path(path_type=Path))
+@stage_options
+@click.option("--only", is_flag=True, help="Stop after KIND (do not rerun the later stages).")
+@output_options
+def run_stage_cmd(kind, run, choices, settings, only, as_json, plot) -> None:
+    """Rerun stage KIND of the run folder RUN on its existing upstream artifacts."""
+    from .pipeline import Query, Selection, open_context, resolve_selection
+    from .plugins import stage_registry
+    from .stages import KINDS
+    from .workspace import Workspace
+
+    workspace = Workspace(run)
+    saved = workspace.read_run()
+    query = Query.from_dict(saved["query"])
+    base = Selection(**saved["selection"])
+    registry = stage_registry()
+    selection = resolve_selection(registry, dict(choices), group_settings(settings), base)
+    start = KINDS.index(kind)
+    kinds = KINDS if not only else KINDS[: start + 1]
+    ctx = open_context(query)
+    if not only:
+        workspace.write_run({"query": query.as_dict(), "selection": vars(selection)})
+    if only and kind != "locate":
+        from .pipeline import run_pipeline
+
+        result = run_pipeline(
+            ctx, selection, workspace, registry, kinds, {kind}, set(KINDS[:start])
+        )
+        record = result.records[kind]
+        summary = {
+            "kind": kind,
+            "impl": record.impl,
+            "key": record.key[:8],
+            "elapsed_s": round(record.elapsed_s, 4),
+        }
+        emit_json(summary) if as_json else stdout.print(
+            f"reran {kind}={record.impl} ({record.elapsed_s:.3f} s) in {run}"
+        )
+        return
+    _run_and_report(
+        ctx, selection, workspace, registry, kinds, {kind}, set(KINDS[:start]), as_json, plot
+    )
+
+
+# -- triangulate -----------------------------------------------------------------------------
+
+
+@click.command("triangulate")
+@click.argument("observations", type=click.Path(path_type=Path))
+@click.option("--site", type=click.Path(path_type=Path), required=True)
+@stage_options
+@click.option("--prior", type=PRIOR, help="Rough position X,Y,RADIUS (m).")
+@output_options
+def triangulate_cmd(observations, site, choices, settings, prior, as_json, plot) -> None:
+    """Run filter and locate alone on landmark observations from your own recogniser."""
+    from .build import load_site_build
+    from .context import Prior, StageContext
+    from .observations import read_observations
+    from .pipeline import resolve_selection
+    from .plugins import stage_registry
+
+    loaded = load_site_or_fail(site)
+    build = load_site_build(loaded)
+    identify = read_observations(observations, build.landmark_ids)
+    registry = stage_registry()
+    kinds = ("filter", "locate")
+    selection = resolve_selection(registry, dict(choices), group_settings(settings), kinds=kinds)
+    ctx = StageContext(site=loaded, build=build, prior=Prior(*prior) if prior else None)
+    _run_and_report(
+        ctx,
+        selection,
+        None,
+        registry,
+        kinds,
+        set(),
+        (),
+        as_json,
+        plot,
+        upstream={"identify": identify},
+    )

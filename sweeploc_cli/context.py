@@ -1,0 +1,46 @@
+"""What a stage sees of the world: the site, its build, the query's inputs, and its frames."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .sim.camera import Intrinsics
+
+
+@dataclass(frozen=True)
+class Prior:
+    """A rough position (e.g. from Wi-Fi): the user is within radius_m of (x, y)."""
+
+    x: float
+    y: float
+    radius_m: float
+
+
+@dataclass
+class StageContext:
+    """Everything a stage may read. Fields a query does not have are None.
+
+    site: the loaded `Site`; build: its `SiteBuild` (transitions, visibility grid);
+    video: a `VideoSource` (frame times, sequential frames); compass: a `CompassTrack`;
+    camera: the query camera's `Intrinsics` (the site's default scaled to the video size);
+    prior: an optional `Prior`; video_path: the query video, for stages that read files
+    beside it (only the oracle does).
+    """
+
+    site: object
+    build: object | None = None
+    video: object | None = None
+    compass: object | None = None
+    camera: Intrinsics | None = None
+    prior: Prior | None = None
+    video_path: Path | None = None
+
+    def frames(self, indices=None) -> Iterator[tuple[int, float, np.ndarray]]:
+        """(index, t_s, BGR frame) in time order, optionally only the given indices."""
+        if self.video is None:
+            raise RuntimeError("this stage needs the video, which the query does not have")
+        return self.video.frames(indices)

@@ -1,0 +1,293 @@
+"""Chain detect -> track -> identify -> filter -> locate, caching each stage by content.
+
+A stage is skipped only when its key matches: a hash of (kind, impl, version, conf, the keys
+of the stages before it, and the digests of the query inputs it declares in `uses`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .context import Prior, StageContext
+from .errors import InputError
+from .plugins import StageRegistry, stage_registry
+from .stages import KINDS, Artifact, Stage
+
+log = logging.getLogger(__name__)
+
+# The preferred implementation per kind, best first; the first one installed is the default.
+# The oracle is never a default: it reads ground truth.
+PREFERRED = {
+    "detect": ("cnn", "sift"),
+    "track": ("kcf", "iou"),
+    "identify": ("tenengrad",),
+    "filter": ("hmm",),
+    "locate": ("robust",),
+}
+
+
+@dataclass
+class Query:
+    """What one localization is about (saved as run.json, so a run can be resumed)."""
+
+    site: Path
+    video: Path | None = None
+    compass: Path | None = None
+    compass_offset_s: float = 0.0
+    prior: Prior | None = None
+    hfov_deg: float | None = None
+
+    def as_dict(self) -> dict:
+        return {
+            "site": str(Path(self.site).resolve()),
+            "video": str(Path(self.video).resolve()) if self.video else None,
+            "compass": str(Path(self.compass).resolve()) if self.compass else None,
+            "compass_offset_s": self.compass_offset_s,
+            "prior": None if self.prior is None else vars(self.prior),
+            "hfov_deg": self.hfov_deg,
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Query:
+        prior = d.get("prior")
+        return cls(
+            site=Path(d["site"]),
+            video=Path(d["video"]) if d.get("video") else None,
+            compass=Path(d["compass"]) if d.get("compass") else None,
+            compass_offset_s=float(d.get("compass_offset_s") or 0.0),
+            prior=Prior(**prior) if prior else None,
+            hfov_deg=d.get("hfov_deg"),
+        )
+
+
+@dataclass
+class Selection:
+    """Which implementation runs for each kind, and its user conf (merged over defaults)."""
+
+    names: dict[str, str]
+    confs: dict[str, dict] = field(default_factory=dict)
+
+    def stage(self, registry: StageRegistry, kind: str) -> Stage:
+        cls = registry.get(kind, self.names[kind])
+        return cls(self.confs.get(kind, {}))
+
+
+def resolve_selection(
+    registry: StageRegistry,
+    choices: dict[str, str] | None = None,
+    settings: dict[str, dict] | None = None,
+    base: Selection | None = None,
+    kinds=KINDS,
+) -> Selection:
+    """Defaults (or `base`) overridden by --stage choices and --set values, all validated."""
+    names = dict(base.names) if base else {}
+    confs = {k: dict(v) for k, v in (base.confs if base else {}).items()}
+    for kind, name in (choices or {}).items():
+        registry.get(kind, name)  # unknown kind or name: a usage error listing the choices
+        if names.get(kind) != name:
+            confs.pop(kind, None)  # another implementation: the old conf does not apply
+        names[kind] = name
+    for kind in kinds:
+        if kind not in names:
+            names[kind] = default_stage(registry, kind)
+    for kind, conf in (settings or {}).items():
+        if kind not in names:
+            raise InputError(f"--set {kind}.*: unknown stage kind; choose from {', '.join(KINDS)}")
+        cls = registry.get(kind, names[kind])
+        unknown = sorted(set(conf) - set(cls.default_conf))
+        if unknown:
+            known = ", ".join(sorted(cls.default_conf)) or "none"
+            raise InputError(
+                f"--set {kind}.{unknown[0]}: {kind}={cls.name} has no such setting "
+                f"(it has: {known})"
+            )
+        confs.setdefault(kind, {}).update(conf)
+    return Selection(names, confs)
+
+
+def default_stage(registry: StageRegistry, kind: str) -> str:
+    installed = registry.names(kind)
+    for name in PREFERRED.get(kind, ()):
+        if name in installed:
+            return name
+    usable = [n for n in installed if registry.get(kind, n).default_allowed]
+    if usable:
+        return usable[0]
+    if kind == "detect":
+        raise InputError(
+            "no landmark detector is available (the vision stages are not installed yet); "
+            "choose one explicitly, e.g. --stage detect=oracle to read a simulated clip's "
+            "truth.json"
+        )
+    raise InputError(f"no {kind} stage is installed")
+
+
+# -- opening the inputs ----------------------------------------------------------------------
+
+
+def open_context(query: Query, need_video: bool = True) -> StageContext:
+    """Load the site, its build, the video and the compass log, each checked with one clear line."""
+    from .build import load_site_build
+    from .compass import read_compass
+    from .plugins import compass_formats
+    from .sim.camera import Intrinsics
+    from .site import load_site
+    from .video import VideoSource
+
+    site = load_site(query.site)
+    build = load_site_build(site)
+    video = camera = compass = None
+    if query.video is not None and need_video:
+        video = VideoSource(query.video)
+        hfov = query.hfov_deg or site.camera.hfov_deg
+        camera = Intrinsics(video.info.width, video.info.height, hfov)
+    if query.compass is not None:
+        compass = read_compass(query.compass, compass_formats(), query.compass_offset_s)
+        if video is not None:
+            last_frame_s = (video.info.frame_count - 1) / video.info.fps
+            compass.check_covers(0.0, last_frame_s)
+    return StageContext(
+        site=site,
+        build=build,
+        video=video,
+        compass=compass,
+        camera=camera,
+        prior=query.prior,
+        video_path=Path(query.video) if query.video else None,
+    )
+
+
+def input_digests(ctx: StageContext, stage: Stage) -> dict[str, str]:
+    digests = {}
+    for name in stage.uses:
+        if name == "video":
+            digests[name] = ctx.video.digest() if ctx.video else None
+        elif name == "compass":
+            digests[name] = ctx.compass.digest() if ctx.compass else None
+        elif name == "site":
+            digests[name] = ctx.build.site_hash + f"/sweeps={ctx.build.sweeps}"
+        elif name == "prior":
+            digests[name] = None if ctx.prior is None else json.dumps(vars(ctx.prior))
+        elif name == "camera":
+            digests[name] = None if ctx.camera is None else json.dumps(ctx.camera.as_dict())
+    extra = getattr(stage, "input_digests", None)
+    if callable(extra):
+        digests.update(extra(ctx))
+    return digests
+
+
+def content_key(stage: Stage, upstream_keys: dict[str, str], digests: dict[str, str]) -> str:
+    blob = json.dumps(
+        {
+            "kind": stage.kind,
+            "impl": stage.name,
+            "version": stage.version,
+            "conf": stage.conf,
+            "upstream": upstream_keys,
+            "inputs": digests,
+        },
+        sort_keys=True,
+        default=str,
+    )
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+# -- running ---------------------------------------------------------------------------------
+
+
+@dataclass
+class StageRecord:
+    kind: str
+    impl: str
+    key: str
+    elapsed_s: float
+    cached: bool
+
+
+@dataclass
+class RunResult:
+    artifacts: dict[str, Artifact]
+    records: dict[str, StageRecord]
+
+    def timings(self) -> dict[str, float]:
+        t = {kind: round(r.elapsed_s, 4) for kind, r in self.records.items()}
+        t["total"] = round(sum(t.values()), 4)
+        return t
+
+
+def run_pipeline(
+    ctx: StageContext,
+    selection: Selection,
+    workspace=None,
+    registry: StageRegistry | None = None,
+    kinds=KINDS,
+    force=(),
+    require_cached=(),
+    upstream: dict[str, Artifact] | None = None,
+    progress=None,
+) -> RunResult:
+    """Run `kinds` in order; reuse an artifact when its key matches (unless forced).
+
+    require_cached: kinds that must already be in the workspace (run-stage's upstream).
+    upstream: artifacts given directly (e.g. `triangulate`), keyed by kind.
+    progress(kind, status) is told when each stage starts and how it ended.
+    """
+    registry = registry or stage_registry()
+    artifacts = dict(upstream or {})
+    keys = {kind: _given_key(a) for kind, a in artifacts.items()}
+    records: dict[str, StageRecord] = {}
+    for kind in kinds:
+        stage = selection.stage(registry, kind)
+        key = content_key(stage, dict(keys), input_digests(ctx, stage))
+        manifest = None
+        if workspace is not None and kind not in force:
+            manifest = workspace.read_manifest(kind, stage.name, key)
+        if manifest is not None:
+            artifacts[kind] = workspace.load_artifact(kind, stage.name, key)
+            records[kind] = StageRecord(kind, stage.name, key, manifest["elapsed_s"], True)
+            _tell(progress, kind, "cached")
+        elif kind in require_cached:
+            raise InputError(
+                f"{workspace.root} has no {kind}={stage.name} artifact for these settings; "
+                f"run `sweeploc locate` with them first"
+            )
+        else:
+            _tell(progress, kind, "running")
+            started = time.perf_counter()
+            artifact = stage.run(ctx, {k: artifacts[k] for k in artifacts})
+            elapsed = time.perf_counter() - started
+            if not isinstance(artifact, Artifact):
+                raise TypeError(f"{kind}={stage.name} returned {type(artifact).__name__}")
+            if workspace is not None:
+                manifest = {
+                    "kind": kind,
+                    "impl": stage.name,
+                    "version": stage.version,
+                    "conf": stage.conf,
+                    "key": key,
+                    "upstream": dict(keys),
+                    "inputs": input_digests(ctx, stage),
+                    "elapsed_s": round(elapsed, 4),
+                    "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                }
+                workspace.save_artifact(kind, stage.name, key, artifact, manifest)
+            artifacts[kind] = artifact
+            records[kind] = StageRecord(kind, stage.name, key, elapsed, False)
+            _tell(progress, kind, f"{elapsed:.2f} s")
+        keys[kind] = key
+    return RunResult(artifacts, records)
+
+
+def _given_key(artifact: Artifact) -> str:
+    blob = json.dumps(artifact.data, sort_keys=True, default=str)
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+def _tell(progress, kind: str, status: str) -> None:
+    if progress is not None:
+        progress(kind, status)

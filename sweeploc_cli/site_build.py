@@ -1,0 +1,57 @@
+"""The offline products of `sweeploc build-site`, as the online stages read them.
+
+`SiteBuild` holds, for one site content hash:
+- landmark_ids (K,), landmark_xy (K, 2): in the site's landmark order;
+- transition_counts_cw (K, K): phi_ij of paper eq. 13 from simulated clockwise sweeps
+  (row i = earlier landmark, column j = the next one);
+- covisible (K, K) bool: some accessible cell sees both landmarks (the paper's "in
+  line-of-sight of each other", eq. 27);
+- grid_xy (C, 2): centres of accessible cells, grid_step_m apart;
+- grid_visible (C, K) bool: landmark k is visible from cell c (range, facing, occlusion).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class SiteBuild:
+    site: object
+    site_hash: str
+    landmark_ids: list[str]
+    landmark_xy: np.ndarray
+    transition_counts_cw: np.ndarray
+    covisible: np.ndarray
+    grid_xy: np.ndarray
+    grid_visible: np.ndarray
+    grid_step_m: float
+    sweeps: int
+
+    def transitions(self, direction: str, smoothing: float = 0.0) -> np.ndarray:
+        """Row-stochastic A[i, j] = P(next = j | current = i) for a 'cw' or 'ccw' sweep.
+
+        A_CCW uses the transposed counts (paper eq. 14): a counter-clockwise sweep meets the
+        same landmarks in reverse order. `smoothing` is added to every count before
+        normalising, so a transition never seen in simulation stays possible.
+        """
+        if direction not in ("cw", "ccw"):
+            raise ValueError(f"direction must be 'cw' or 'ccw', not {direction!r}")
+        counts = self.transition_counts_cw if direction == "cw" else self.transition_counts_cw.T
+        counts = counts.astype(float) + smoothing
+        totals = counts.sum(axis=1, keepdims=True)
+        k = counts.shape[0]
+        return np.divide(counts, totals, out=np.full_like(counts, 1.0 / k), where=totals > 0)
+
+    def index_of(self, landmark_id: str) -> int:
+        return self.landmark_ids.index(landmark_id)
+
+    def visible_near(self, x: float, y: float, radius_m: float) -> np.ndarray:
+        """Bool (K,): landmarks visible from some accessible cell within radius_m of (x, y)."""
+        near = np.hypot(self.grid_xy[:, 0] - x, self.grid_xy[:, 1] - y) <= radius_m
+        if not near.any():
+            nearest = np.argmin(np.hypot(self.grid_xy[:, 0] - x, self.grid_xy[:, 1] - y))
+            near[nearest] = True
+        return self.grid_visible[near].any(axis=0)

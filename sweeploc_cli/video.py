@@ -1,0 +1,87 @@
+"""Query video as a frame source: container metadata, and frames read strictly in time order.
+
+Stages never seek: they iterate, so the same code can later serve a live upload arriving frame
+by frame, and a long clip is never held decoded in memory.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .errors import InputError
+
+
+@dataclass(frozen=True)
+class VideoInfo:
+    fps: float
+    frame_count: int
+    width: int
+    height: int
+
+    @property
+    def duration_s(self) -> float:
+        return self.frame_count / self.fps
+
+    def frame_time(self, index) -> np.ndarray | float:
+        return np.asarray(index) / self.fps
+
+
+class VideoSource:
+    """A video file OpenCV can read (mp4, mov, avi, mkv)."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise InputError(f"video {self.path} does not exist")
+        capture = cv2.VideoCapture(str(self.path))
+        try:
+            ok, frame = capture.read() if capture.isOpened() else (False, None)
+            if not ok or frame is None:
+                raise InputError(f"video {self.path} cannot be read (not a video OpenCV decodes)")
+            fps = capture.get(cv2.CAP_PROP_FPS)
+            count = int(capture.get(cv2.CAP_PROP_FRAME_COUNT))
+        finally:
+            capture.release()
+        if not np.isfinite(fps) or fps <= 0:
+            raise InputError(f"video {self.path} has no frame rate in its container")
+        if count <= 0:
+            raise InputError(f"video {self.path} has no frames")
+        self.info = VideoInfo(float(fps), count, frame.shape[1], frame.shape[0])
+        self._digest: str | None = None
+
+    def frames(
+        self, indices: Iterable[int] | None = None
+    ) -> Iterator[tuple[int, float, np.ndarray]]:
+        """(index, t_s, BGR frame) in order; only `indices` when given (others are skipped)."""
+        wanted = None if indices is None else set(int(i) for i in indices)
+        last = self.info.frame_count - 1 if wanted is None else max(wanted, default=-1)
+        capture = cv2.VideoCapture(str(self.path))
+        try:
+            index = 0
+            while index <= last:
+                if wanted is not None and index not in wanted:
+                    if not capture.grab():
+                        break
+                else:
+                    ok, frame = capture.read()
+                    if not ok:
+                        break
+                    yield index, index / self.info.fps, frame
+                index += 1
+        finally:
+            capture.release()
+
+    def digest(self) -> str:
+        if self._digest is None:
+            h = hashlib.sha256()
+            with self.path.open("rb") as fh:
+                for block in iter(lambda: fh.read(1 << 20), b""):
+                    h.update(block)
+            self._digest = h.hexdigest()
+        return self._digest

@@ -1,0 +1,275 @@
+"""Landmark-sequence HMM (paper section 5): transition counts from simulated sweeps, decoding.
+
+Hidden states are the K landmarks of a site, observations are the N key frames of a query in
+time order. Evidence is soft: each key frame comes with a probability vector eta over the K
+landmarks (eq. 5), so the emission term is a full (N, K) matrix rather than a discrete symbol.
+That is why the decoder is written here in numpy: hmmlearn's categorical models only take
+discrete observation symbols.
+
+All decoding works in log space so long sweeps and zero probabilities (-inf) are safe. The
+transition matrix may be one (K, K) matrix or one per step, (N-1, K, K), so a caller can make a
+step's transitions depend on what it knows about that step (e.g. the bearing gap).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+
+import numpy as np
+
+from .visibility import DEFAULT_MAX_VIEW_ANGLE_DEG, DEFAULT_RANGE_M
+
+log = logging.getLogger(__name__)
+
+DIRECTIONS = ("cw", "ccw")
+DEFAULT_BATCH = 2000
+DEFAULT_ETA_FLOOR = 1e-3
+SWEEP_MARGIN_M = 0.3
+
+
+# -- offline: transition counts from simulated sweeps (eq. 12-13) ----------------------------
+
+
+def simulate_sweep_counts(
+    geometry,
+    n_sweeps: int,
+    rng: np.random.Generator,
+    progress: Callable[[int], None] | None = None,
+    batch: int = DEFAULT_BATCH,
+    direction: str = "cw",
+    max_range_m: float = DEFAULT_RANGE_M,
+    max_view_angle_deg: float = DEFAULT_MAX_VIEW_ANGLE_DEG,
+) -> np.ndarray:
+    """(K, K) int64 counts phi[i, j]: landmark j came right after landmark i in a simulated sweep.
+
+    Each sweep stands at a uniform accessible point, starts at a landmark drawn uniformly from
+    the visible ones (the reference, at distance d_hat), keeps every other visible landmark i
+    with probability xi_i = min(1, d_hat / d_i) (eq. 12), and orders the kept ones by their
+    clockwise rotation from the reference.
+
+    direction="ccw" walks the very same sweeps backwards (same random draws, sorted by
+    decreasing clockwise angle, so the reference comes last): the time reversal that paper
+    eq. 14 assumes, which makes the result exactly the transpose of the "cw" counts.
+    progress(k) is called with the number of sweeps finished since the previous call.
+    """
+    if direction not in DIRECTIONS:
+        raise ValueError(f"direction must be 'cw' or 'ccw', not {direction!r}")
+    if int(n_sweeps) != n_sweeps or n_sweeps < 0:
+        raise ValueError(f"n_sweeps must be a non-negative integer, not {n_sweeps!r}")
+    if int(batch) != batch or batch < 1:
+        raise ValueError(f"batch must be a positive integer, not {batch!r}")
+    n_sweeps, batch = int(n_sweeps), int(batch)
+    k = len(geometry.landmark_xy)
+    counts = np.zeros(k * k, np.int64)
+    if n_sweeps == 0 or k == 0:
+        return counts.reshape(k, k)
+
+    # Every random number is drawn up front (8 * n_sweeps * K bytes, 7 MB for the food plaza's
+    # 16,000 x 55), so the counts depend on the seed only, not on the batch size.
+    points = geometry.random_accessible_points(rng, n_sweeps, margin_m=SWEEP_MARGIN_M)
+    reference_draw = rng.random(n_sweeps)
+    keep_draw = rng.random((n_sweeps, k))
+    empty = 0
+    for start in range(0, n_sweeps, batch):
+        part = slice(start, start + batch)
+        earlier, later, n_empty = _sweep_transitions(
+            geometry,
+            points[part],
+            reference_draw[part],
+            keep_draw[part],
+            direction,
+            max_range_m,
+            max_view_angle_deg,
+        )
+        counts += np.bincount(earlier * k + later, minlength=k * k)
+        empty += n_empty
+        if progress is not None:
+            progress(len(points[part]))
+    if empty:
+        log.debug("%d of %d simulated sweep positions saw no landmark", empty, n_sweeps)
+    return counts.reshape(k, k)
+
+
+def _sweep_transitions(
+    geometry, points, reference_draw, keep_draw, direction, max_range_m, max_view_angle_deg
+):
+    """(earlier, later, n_empty): the consecutive landmark pairs of one sweep per point.
+
+    reference_draw (P,) and keep_draw (P, K) are uniform [0, 1) numbers for the reference
+    choice and the xi thinning.
+    """
+    n_points = len(points)
+    offset = geometry.landmark_xy[None, :, :] - points[:, None, :]  # viewer -> landmark
+    distance = np.linalg.norm(offset, axis=-1)
+    visible = geometry.visibility_matrix(points, max_range_m, max_view_angle_deg)
+    n_visible = visible.sum(axis=1)
+
+    # The reference: uniform among the visible landmarks (points seeing none get no sweep).
+    pick = np.floor(reference_draw * np.maximum(n_visible, 1)).astype(np.int64)
+    pick = np.minimum(pick, np.maximum(n_visible - 1, 0))
+    reference = np.argmax(np.cumsum(visible, axis=1) > pick[:, None], axis=1)
+    rows = np.arange(n_points)
+    d_hat = distance[rows, reference]
+
+    xi = np.minimum(1.0, d_hat[:, None] / np.maximum(distance, 1e-9))
+    keep = visible & (keep_draw < xi)
+    keep[rows, reference] |= n_visible > 0
+
+    # Clockwise rotation from the reference: bearings clockwise from north (map +y = north).
+    bearing = np.degrees(np.arctan2(offset[..., 0], offset[..., 1]))
+    turn = np.mod(bearing - bearing[rows, reference][:, None], 360.0)
+    turn[rows, reference] = 0.0  # exactly first, whatever the rounding
+    sort_key = turn if direction == "cw" else -turn
+    order = np.argsort(np.where(keep, sort_key, np.inf), axis=1, kind="stable")
+    # Kept landmarks sort first (finite keys), so a pair is real when its second one is kept.
+    kept_sorted = np.take_along_axis(keep, order, axis=1)
+    is_pair = kept_sorted[:, 1:]
+    return order[:, :-1][is_pair], order[:, 1:][is_pair], int(np.sum(n_visible == 0))
+
+
+# -- online: model parts (eq. 15-18) ---------------------------------------------------------
+
+
+def initial_distribution(k: int, allowed=None) -> np.ndarray:
+    """pi of eq. 18: uniform over the allowed landmarks, or over all when none is known."""
+    if int(k) != k or k < 1:
+        raise ValueError(f"the number of landmarks must be a positive integer, not {k!r}")
+    k = int(k)
+    if allowed is None:
+        return np.full(k, 1.0 / k)
+    allowed = np.asarray(allowed)
+    if allowed.shape != (k,) or allowed.dtype != bool:
+        raise ValueError(f"allowed must be a bool array of shape ({k},), got {allowed.shape}")
+    if not allowed.any():
+        log.warning("no landmark is visible near the prior position; starting anywhere")
+        return np.full(k, 1.0 / k)
+    return allowed / allowed.sum()
+
+
+def log_emission(eta, floor: float = DEFAULT_ETA_FLOOR) -> np.ndarray:
+    """log B of eq. 16-17, B[n, k] = K/N * eta[n, k], with eta floored (then renormalised).
+
+    The floor keeps a landmark the identifier found unlikely possible, so the sequence model
+    can still pick it; the constant K/N does not change the decoded path.
+    """
+    eta = np.asarray(eta, float)
+    if eta.ndim != 2:
+        raise ValueError(f"eta must be an (N, K) array, got shape {eta.shape}")
+    if not np.all(np.isfinite(eta)) or np.any(eta < 0):
+        raise ValueError("eta must be finite and non-negative")
+    if not 0 <= floor < 1:
+        raise ValueError(f"the eta floor must be in [0, 1), not {floor!r}")
+    n, k = eta.shape
+    if n == 0:
+        return np.zeros((0, k))
+    eta = np.maximum(eta, floor)
+    totals = eta.sum(axis=1, keepdims=True)
+    if np.any(totals <= 0):
+        raise ValueError("every row of eta needs some probability mass (or a positive floor)")
+    with np.errstate(divide="ignore"):
+        return np.log(k / n) + np.log(eta / totals)
+
+
+def sweep_direction(headings_deg, default: str = "cw") -> str:
+    """'cw' or 'ccw' from the overall trend of headings (clockwise = increasing heading).
+
+    Sums the successive differences wrapped to [-180, 180), so unwrapped and circular input
+    agree. With fewer than two headings, or no net turn, `default` is returned.
+    """
+    if default not in DIRECTIONS:
+        raise ValueError(f"default must be 'cw' or 'ccw', not {default!r}")
+    headings = np.asarray(headings_deg, float).ravel()
+    if not np.all(np.isfinite(headings)):
+        raise ValueError("headings must be finite numbers (degrees)")
+    if len(headings) < 2:
+        return default
+    steps = np.mod(np.diff(headings) + 180.0, 360.0) - 180.0
+    total = float(steps.sum())
+    if abs(total) < 1e-9:
+        return default
+    return "cw" if total > 0 else "ccw"
+
+
+# -- online: decoding --------------------------------------------------------------------------
+
+
+def viterbi(log_pi, log_A, log_B) -> tuple[np.ndarray, float]:
+    """Most likely landmark path (eq. 8) and its log score; vectorised over states.
+
+    log_pi (K,), log_A (K, K) or per step (N-1, K, K) with log_A[i, j] = log P(next j | i),
+    log_B (N, K). Entries may be -inf. Ties go to the lowest landmark index. When every path
+    is impossible the score is -inf. N = 0 gives an empty path with score 0.
+    """
+    log_pi, log_A, log_B = _check_model(log_pi, log_A, log_B)
+    n, k = log_B.shape
+    if n == 0:
+        return np.zeros(0, np.int64), 0.0
+    back = np.zeros((n, k), np.int64)
+    score = log_pi + log_B[0]
+    for t in range(1, n):
+        candidates = score[:, None] + _step(log_A, t)  # [from, to]
+        back[t] = np.argmax(candidates, axis=0)
+        score = candidates[back[t], np.arange(k)] + log_B[t]
+    path = np.zeros(n, np.int64)
+    path[-1] = int(np.argmax(score))
+    for t in range(n - 1, 0, -1):
+        path[t - 1] = back[t, path[t]]
+    return path, float(score[path[-1]])
+
+
+def forward_backward(log_pi, log_A, log_B) -> np.ndarray:
+    """(N, K) posterior P(x_n = k | all observations); rows sum to 1.
+
+    Same inputs as `viterbi`. Raises ValueError when every path is impossible.
+    """
+    log_pi, log_A, log_B = _check_model(log_pi, log_A, log_B)
+    n, k = log_B.shape
+    if n == 0:
+        return np.zeros((0, k))
+    alpha = np.empty((n, k))
+    alpha[0] = log_pi + log_B[0]
+    for t in range(1, n):
+        alpha[t] = _logsumexp(alpha[t - 1][:, None] + _step(log_A, t), axis=0) + log_B[t]
+    beta = np.zeros((n, k))
+    for t in range(n - 2, -1, -1):
+        beta[t] = _logsumexp(_step(log_A, t + 1) + (log_B[t + 1] + beta[t + 1])[None, :], axis=1)
+    log_z = _logsumexp(alpha[-1], axis=0)
+    if not np.isfinite(log_z):
+        raise ValueError("every landmark path has zero probability under this model")
+    posterior = np.exp(alpha + beta - log_z)
+    return posterior / posterior.sum(axis=1, keepdims=True)
+
+
+def _step(log_A: np.ndarray, t: int) -> np.ndarray:
+    """The transition log matrix into observation t (t >= 1)."""
+    return log_A if log_A.ndim == 2 else log_A[t - 1]
+
+
+def _logsumexp(x: np.ndarray, axis: int) -> np.ndarray:
+    """log(sum(exp(x))) along axis, exact for all -inf slices (gives -inf, no warning)."""
+    top = np.max(x, axis=axis, keepdims=True)
+    safe_top = np.where(np.isfinite(top), top, 0.0)
+    with np.errstate(divide="ignore"):
+        out = np.log(np.sum(np.exp(x - safe_top), axis=axis, keepdims=True)) + safe_top
+    return np.squeeze(out, axis=axis)
+
+
+def _check_model(log_pi, log_A, log_B):
+    log_pi = np.asarray(log_pi, float)
+    log_A = np.asarray(log_A, float)
+    log_B = np.asarray(log_B, float)
+    if log_pi.ndim != 1:
+        raise ValueError(f"log_pi must have shape (K,), got {log_pi.shape}")
+    k = len(log_pi)
+    if log_B.ndim != 2 or log_B.shape[1] != k:
+        raise ValueError(f"log_B must have shape (N, {k}), got {log_B.shape}")
+    n = len(log_B)
+    if log_A.shape != (k, k) and log_A.shape != (max(n - 1, 0), k, k):
+        raise ValueError(
+            f"log_A must have shape ({k}, {k}) or ({n - 1}, {k}, {k}), got {log_A.shape}"
+        )
+    for name, arr in (("log_pi", log_pi), ("log_A", log_A), ("log_B", log_B)):
+        if np.any(np.isnan(arr)) or np.any(arr == np.inf):
+            raise ValueError(f"{name} must not contain NaN or +inf (log probabilities)")
+    return log_pi, log_A, log_B

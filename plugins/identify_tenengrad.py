@@ -33,7 +33,7 @@ class TenengradIdentifier(Stage):
     uses = ("video", "compass", "camera")
     default_conf = {
         "combine": "log",  # or "linear" (eq. 6 on probabilities)
-        "compass_smooth_s": 0.15,  # local linear fit of the compass around the key frame
+        "compass_smooth_s": 0.2,  # local linear fit of the compass (docs/compass.md measures it)
         "min_rois": 2,  # shorter sequences are too weak to identify
         "drop_border_keyframes": True,  # a box cut by the image edge has a biased centre
     }

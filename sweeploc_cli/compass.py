@@ -1,0 +1,386 @@
+"""Compass logs: read the CSV a phone (or the simulator) wrote, align it with the video clock,
+and give the heading at any frame time.
+
+The formats are documented in docs/compass.md. Formats are detected by header; plugins add
+more through the `sweeploc_register_compass_formats` hook (see `CompassFormat`).
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import logging
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+
+log = logging.getLogger(__name__)
+
+# Half-width of the local line fitted by `heading_at`. Measured on 60 simulated sweeps with a
+# 50 Hz compass and 3 deg white noise (docs/compass.md#smoothing): the error at frame times
+# drops from 2.5 deg RMS to 0.8, while the smoothing's own bias where the sweep speeds up or
+# slows down stays at 0.16 deg RMS (0.8 max). Within 0.2 deg of the best window for 1-5 deg
+# noise and 50-100 Hz; wider windows start to round off the turns.
+DEFAULT_SMOOTH_S = 0.2
+# How far the log may fall short of the video at either end before `check_covers` complains:
+# about one compass interval plus a frame, the slack of a log and video started together.
+DEFAULT_COVER_TOLERANCE_S = 0.05
+# A camera axis this close to vertical has no useful horizontal direction (orientation format).
+_MIN_HORIZONTAL = math.sin(math.radians(10.0))
+
+
+class CompassValueError(ValueError):
+    """A bad value in data row `index` (0-based, header excluded); the reader adds the row."""
+
+    def __init__(self, index: int, message: str):
+        super().__init__(message)
+        self.index = index
+
+
+@dataclass(frozen=True)
+class CompassFormat:
+    """One compass-log CSV format.
+
+    `matches(header)` and `parse(header, rows)` receive the header's column names normalised:
+    whitespace and a byte-order mark stripped, lower case. `parse` returns (t_s, heading_deg)
+    with exactly one reading per row, in file order; it raises `CompassValueError` for a bad
+    value (with the row's index) or `InputError` for anything else. Headings are degrees
+    clockwise from north, wrapped or not; times are seconds on the log's own clock.
+    """
+
+    name: str
+    description: str
+    matches: Callable[[list[str]], bool]
+    parse: Callable[[list[str], list[list[str]]], tuple[np.ndarray, np.ndarray]]
+    columns: tuple[str, ...] = ()  # the columns it needs, as printed in messages and docs
+
+
+def normalise_header(names: Sequence[str]) -> list[str]:
+    return [name.replace("\ufeff", "").strip().lower() for name in names]
+
+
+def has_columns(*required: str) -> Callable[[list[str]], bool]:
+    """A `matches` function: the header holds all `required` columns (any order, extras ok)."""
+    wanted = set(normalise_header(required))
+    return lambda header: wanted <= set(normalise_header(header))
+
+
+def float_columns(header: list[str], rows: list[list[str]], *names: str) -> list[np.ndarray]:
+    """The named columns as finite float arrays; raises CompassValueError on the first bad one."""
+    positions = [header.index(name) for name in normalise_header(names)]
+    out = np.empty((len(names), len(rows)))
+    for i, row in enumerate(rows):
+        for k, (name, pos) in enumerate(zip(names, positions, strict=True)):
+            text = row[pos].strip()
+            try:
+                value = float(text)
+            except ValueError:
+                raise CompassValueError(i, f"{name} {text!r} is not a number") from None
+            if not math.isfinite(value):
+                raise CompassValueError(i, f"{name} is {text!r}, not a finite number")
+            out[k, i] = value
+    return list(out)
+
+
+# --- the built-in formats ------------------------------------------------------------------
+
+
+def _parse_simple(header, rows):
+    return tuple(float_columns(header, rows, "t_s", "heading_deg"))
+
+
+def _parse_sensorlogger_compass(header, rows):
+    return tuple(float_columns(header, rows, "seconds_elapsed", "magneticBearing"))
+
+
+def _parse_sensorlogger_orientation(header, rows):
+    t, qx, qy, qz, qw, yaw = float_columns(
+        header, rows, "seconds_elapsed", "qx", "qy", "qz", "qw", "yaw"
+    )
+    norm = np.sqrt(qx**2 + qy**2 + qz**2 + qw**2)
+    if np.any(norm < 0.5):
+        raise CompassValueError(int(np.argmax(norm < 0.5)), "the quaternion is not a rotation")
+    qx, qy, qz, qw = qx / norm, qy / norm, qz / norm, qw / norm
+    # Rotation matrix entries (device -> world, world = east, north, up: Android's rotation
+    # vector). Column 1 is the device's top edge (y), column 2 its screen normal (z).
+    r01, r11 = 2 * (qx * qy - qz * qw), 1 - 2 * (qx**2 + qz**2)
+    r02, r12 = 2 * (qx * qz + qy * qw), 2 * (qy * qz - qx * qw)
+    _check_android_frame(yaw, r01, r11)
+    # The rear camera looks along -z. When it points at the floor or ceiling, fall back to the
+    # direction of the top edge, which is where a phone held flat is "facing".
+    east, north = -r02, -r12
+    flat = np.hypot(east, north) < _MIN_HORIZONTAL
+    east, north = np.where(flat, r01, east), np.where(flat, r11, north)
+    return t, np.degrees(np.arctan2(east, north))
+
+
+def _check_android_frame(yaw, r01, r11):
+    """Refuse a file whose yaw is not Android's azimuth of the top edge (clockwise from north).
+
+    Sensor Logger writes that convention on Android, and on iOS with "Standardise Units &
+    Frames"; without it iOS yaw turns the other way, and reading it as Android would mirror
+    the sweep. Only rows whose top edge is well off vertical can tell the two apart.
+    """
+    usable = np.hypot(r01, r11) > 0.5
+    if np.count_nonzero(usable) < 5:
+        log.debug("orientation log: too few tilted rows to check the yaw convention")
+        return
+    azimuth = np.arctan2(r01, r11)[usable]
+    diff = np.degrees(np.angle(np.exp(1j * (yaw[usable] - azimuth))))
+    median = float(np.median(np.abs(diff)))
+    if median > 5.0:
+        raise InputError(
+            f"yaw disagrees with the quaternion by {median:.0f} deg (median), so it is not in "
+            "Android's frame; record with Sensor Logger's 'Standardise Units & Frames' on, "
+            "or use its Compass.csv"
+        )
+
+
+SIMPLE = CompassFormat(
+    name="simple",
+    description="SweepLoc's own log (what `sweeploc simulate` writes): seconds, degrees",
+    matches=has_columns("t_s", "heading_deg"),
+    parse=_parse_simple,
+    columns=("t_s", "heading_deg"),
+)
+SENSORLOGGER_COMPASS = CompassFormat(
+    name="sensorlogger-compass",
+    description="Sensor Logger's Compass.csv: magnetic bearing in degrees",
+    matches=has_columns("seconds_elapsed", "magneticBearing"),
+    parse=_parse_sensorlogger_compass,
+    columns=("time", "seconds_elapsed", "magneticBearing"),
+)
+SENSORLOGGER_ORIENTATION = CompassFormat(
+    name="sensorlogger-orientation",
+    description="Sensor Logger's Orientation.csv: heading of the rear camera from the quaternion",
+    matches=has_columns("seconds_elapsed", "qx", "qy", "qz", "qw", "yaw"),
+    parse=_parse_sensorlogger_orientation,
+    columns=("time", "seconds_elapsed", "qz", "qy", "qx", "qw", "roll", "pitch", "yaw"),
+)
+BUILTIN_FORMATS: tuple[CompassFormat, ...] = (
+    SIMPLE,
+    SENSORLOGGER_COMPASS,
+    SENSORLOGGER_ORIENTATION,
+)
+
+
+def format_for(header: Sequence[str], formats: Sequence[CompassFormat]) -> CompassFormat | None:
+    """The first format whose `matches` accepts the header, or None."""
+    names = normalise_header(header)
+    return next((fmt for fmt in formats if fmt.matches(names)), None)
+
+
+def describe_formats(formats: Sequence[CompassFormat]) -> str:
+    return "; ".join(f"{fmt.name} ({', '.join(fmt.columns) or '?'})" for fmt in formats)
+
+
+# --- reading -------------------------------------------------------------------------------
+
+
+def read_compass(
+    path, formats: Sequence[CompassFormat] = BUILTIN_FORMATS, offset_s: float = 0.0
+) -> CompassTrack:
+    """Read a compass log and put it on the video clock: video time = log time + offset_s.
+
+    `offset_s` is added to every compass time: a positive offset means the compass log started
+    offset_s seconds after the video (its first reading belongs at video time offset_s); a log
+    started before the video needs a negative one. Every problem raises a one-line InputError
+    naming the file and, where it applies, the row (file line, header = row 1).
+    """
+    path = Path(path)
+    where = f"compass log {path}"
+    if not math.isfinite(offset_s):
+        raise InputError(f"compass offset {offset_s!r} is not a finite number of seconds")
+    if not formats:
+        raise InputError(f"{where}: no compass-log formats are registered (reinstall sweeploc)")
+    header, rows, line_numbers = _read_csv(path, where)
+    fmt = format_for(header, formats)
+    if fmt is None:
+        raise InputError(
+            f"{where}: unknown header {','.join(header)!r}; "
+            f"known formats: {describe_formats(formats)}"
+        )
+    names = normalise_header(header)
+    for row, line in zip(rows, line_numbers, strict=True):
+        if len(row) != len(names):
+            values = f"{len(row)} value" + ("s" if len(row) != 1 else "")
+            raise InputError(
+                f"{where} row {line}: {values} but the header has {len(names)} columns"
+            )
+    try:
+        t_s, heading = fmt.parse(names, rows)
+    except CompassValueError as exc:
+        raise InputError(f"{where} row {line_numbers[exc.index]}: {exc}") from None
+    except InputError as exc:
+        raise InputError(f"{where}: {exc}") from None
+    t_s, heading = np.asarray(t_s, float), np.asarray(heading, float)
+    if t_s.shape != heading.shape or t_s.shape != (len(rows),):
+        raise InputError(
+            f"{where}: format {fmt.name} returned {t_s.shape} times for {len(rows)} rows"
+        )
+    _check_times(t_s, line_numbers, where)
+    _check_degrees(heading, where)
+    log.debug("%s: %d readings, format %s", where, len(t_s), fmt.name)
+    return CompassTrack(
+        t_s + offset_s, heading, source=path, format_name=fmt.name, offset_s=offset_s
+    )
+
+
+def _read_csv(path: Path, where: str) -> tuple[list[str], list[list[str]], list[int]]:
+    """Header, non-blank data rows and their file line numbers."""
+    try:
+        with path.open(newline="", encoding="utf-8-sig") as fh:
+            reader = csv.reader(fh)
+            header = next(reader, None)
+            rows, lines = [], []
+            for row in reader:
+                if any(cell.strip() for cell in row):
+                    rows.append(row)
+                    lines.append(reader.line_num)
+    except FileNotFoundError:
+        raise InputError(f"{where} not found") from None
+    except IsADirectoryError:
+        raise InputError(f"{where} is a folder, not a CSV file") from None
+    except UnicodeDecodeError:
+        raise InputError(f"{where} is not a UTF-8 text CSV file") from None
+    except csv.Error as exc:
+        raise InputError(f"{where} is not valid CSV: {exc}") from None
+    except OSError as exc:
+        raise InputError(f"{where} cannot be read: {exc.strerror or exc}") from None
+    if header is None or not any(cell.strip() for cell in header):
+        raise InputError(f"{where} is empty")
+    if not rows:
+        raise InputError(f"{where} has a header but no readings")
+    if len(rows) < 2:
+        raise InputError(f"{where} has only 1 reading; need at least 2")
+    return header, rows, lines
+
+
+def _check_times(t_s: np.ndarray, line_numbers: list[int], where: str) -> None:
+    steps = np.diff(t_s)
+    bad = np.flatnonzero(steps <= 0)
+    if bad.size:
+        i = int(bad[0]) + 1
+        row, before = line_numbers[i], line_numbers[i - 1]
+        what = "duplicated" if steps[i - 1] == 0 else "out of order"
+        raise InputError(
+            f"{where} row {row}: timestamp {t_s[i]:.4f} s is {what} "
+            f"(row {before} has {t_s[i - 1]:.4f} s); times must increase"
+        )
+
+
+def _check_degrees(heading: np.ndarray, where: str) -> None:
+    # A sweep in radians stays within +-2 pi while still turning; in degrees it cannot.
+    if np.all(np.abs(heading) <= 2 * math.pi) and np.ptp(heading) > 0.2:
+        raise InputError(
+            f"{where}: every heading is within +-2 pi ({heading.min():.2f} to "
+            f"{heading.max():.2f}): looks like radians; convert to degrees"
+        )
+
+
+# --- the track -----------------------------------------------------------------------------
+
+
+class CompassTrack:
+    """Compass readings on the video clock: sorted `t_s`, unwrapped `heading_deg`."""
+
+    def __init__(self, t_s, heading_deg, source=None, format_name="", offset_s=0.0):
+        t_s = np.asarray(t_s, float)
+        heading = np.asarray(heading_deg, float)
+        if t_s.ndim != 1 or t_s.shape != heading.shape or len(t_s) < 2:
+            raise ValueError("a compass track needs at least 2 times and as many headings")
+        if not (np.all(np.isfinite(t_s)) and np.all(np.isfinite(heading))):
+            raise ValueError("compass times and headings must be finite")
+        if np.any(np.diff(t_s) <= 0):
+            raise ValueError("compass times must increase")
+        self.t_s = t_s
+        self.heading_deg = np.unwrap(heading, period=360.0)
+        self.source = Path(source) if source is not None else None
+        self.format_name = format_name
+        self.offset_s = float(offset_s)
+
+    def __len__(self) -> int:
+        return len(self.t_s)
+
+    def __repr__(self) -> str:
+        t0, t1 = self.coverage()
+        return f"CompassTrack({self.name}, {len(self)} readings, {t0:.2f}-{t1:.2f} s)"
+
+    @property
+    def name(self) -> str:
+        return str(self.source) if self.source is not None else "(in memory)"
+
+    def coverage(self) -> tuple[float, float]:
+        return float(self.t_s[0]), float(self.t_s[-1])
+
+    def check_covers(
+        self, t_start: float, t_end: float, tolerance_s: float = DEFAULT_COVER_TOLERANCE_S
+    ) -> None:
+        """Raise InputError unless the log spans [t_start, t_end] (video times) within tolerance."""
+        t0, t1 = self.coverage()
+        if t0 > t_start + tolerance_s or t1 < t_end - tolerance_s:
+            raise InputError(
+                f"compass log {self.name} covers {t0:.2f}-{t1:.2f} s but the video runs "
+                f"{t_start:.2f}-{t_end:.2f} s (align them with --compass-offset-s)"
+            )
+
+    def heading_at(self, t, smooth_s: float = DEFAULT_SMOOTH_S) -> np.ndarray:
+        """Heading (deg in [0, 360)) at times `t`, held at the ends outside the log.
+
+        With `smooth_s` > 0, the value of a line fitted to the unwrapped readings within
+        +-smooth_s (tricube weights): white noise averages out, and a steady turn is not
+        biased. Where the window holds fewer than 3 readings it falls back to interpolation.
+        """
+        t = np.clip(np.asarray(t, float), self.t_s[0], self.t_s[-1])
+        flat = t.reshape(-1)
+        value = np.interp(flat, self.t_s, self.heading_deg)
+        if smooth_s > 0 and flat.size:
+            value = value + self._local_line(flat, value, smooth_s)
+        out = np.mod(value, 360.0)
+        out[out >= 360.0] = 0.0  # np.mod of a tiny negative number rounds to 360
+        return out.reshape(t.shape)
+
+    def _local_line(self, t, reference, smooth_s):
+        """Correction to `reference` from a weighted local line fit around each of `t`."""
+        lo = np.searchsorted(self.t_s, t - smooth_s, side="left")
+        hi = np.searchsorted(self.t_s, t + smooth_s, side="right")
+        width = int((hi - lo).max())
+        if width < 3:
+            return np.zeros_like(t)
+        # One padded row of window indices per query time: vectorised and memory ~ len(t) x width.
+        idx = lo[:, None] + np.arange(width)[None, :]
+        inside = idx < hi[:, None]
+        idx = np.minimum(idx, len(self.t_s) - 1)
+        dt = self.t_s[idx] - t[:, None]
+        y = self.heading_deg[idx] - reference[:, None]  # centred: keeps precision
+        w = np.where(inside, (1 - np.minimum(np.abs(dt) / smooth_s, 1.0) ** 3) ** 3, 0.0)
+        s0, s1, s2 = w.sum(1), (w * dt).sum(1), (w * dt * dt).sum(1)
+        sy, sty = (w * y).sum(1), (w * dt * y).sum(1)
+        det = s0 * s2 - s1 * s1
+        ok = (inside.sum(1) >= 3) & (det > 1e-9 * np.maximum(s0 * s0, 1e-300) * smooth_s**2)
+        safe = np.where(ok, det, 1.0)
+        return np.where(ok, (s2 * sy - s1 * sty) / safe, 0.0)
+
+    def direction(self, t0: float | None = None, t1: float | None = None) -> str:
+        """'cw' if the heading trends up over [t0, t1], else 'ccw'."""
+        lo = self.t_s[0] if t0 is None else t0
+        hi = self.t_s[-1] if t1 is None else t1
+        keep = (self.t_s >= lo) & (self.t_s <= hi)
+        if np.count_nonzero(keep) >= 2:
+            slope = np.polyfit(self.t_s[keep], self.heading_deg[keep], 1)[0]
+        else:
+            ends = np.interp([lo, hi], self.t_s, self.heading_deg)
+            slope = ends[1] - ends[0]
+        return "cw" if slope >= 0 else "ccw"
+
+    def digest(self) -> str:
+        """SHA-256 (hex) of the readings on the video clock: a cache key for the compass input."""
+        h = hashlib.sha256(b"sweeploc.compass-track\0")
+        h.update(np.ascontiguousarray(self.t_s, "<f8").tobytes())
+        h.update(np.ascontiguousarray(self.heading_deg, "<f8").tobytes())
+        return h.hexdigest()

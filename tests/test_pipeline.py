@@ -1,0 +1,275 @@
+"""The stage pipeline end to end: registry, caching, run-stage, triangulate, bad input."""
+
+import json
+import math
+import shutil
+
+import numpy as np
+import pytest
+from conftest import TINY_SITE, run_cli
+
+from sweeploc_cli.build import build_site
+from sweeploc_cli.hookspecs import hookimpl
+from sweeploc_cli.pipeline import Query, open_context, resolve_selection, run_pipeline
+from sweeploc_cli.plugins import plugin_manager, stage_registry
+from sweeploc_cli.site import load_site
+from sweeploc_cli.sim.clip import SimParams, simulate_clip
+from sweeploc_cli.stages import Artifact, Stage
+from sweeploc_cli.workspace import Workspace
+
+TRUE_XY = (3.0, 5.0)
+ORACLE = ("--stage", "detect=oracle")
+
+
+@pytest.fixture(scope="module")
+def site_dir(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("site") / "tiny"
+    shutil.copytree(TINY_SITE, folder, ignore=shutil.ignore_patterns("build"))
+    build_site(load_site(folder), sweeps=2000)
+    return folder
+
+
+@pytest.fixture(scope="module")
+def clip(tmp_path_factory, site_dir):
+    out = tmp_path_factory.mktemp("clip")
+    params = SimParams(
+        at=TRUE_XY, seed=5, size=(320, 240), duration_s=3.0, sweep_deg=300, direction="cw"
+    )
+    simulate_clip(load_site(site_dir), params, out)
+    return out
+
+
+def locate(clip, site_dir, *extra, work=None):
+    work = work or clip / "run"
+    return run_cli(
+        "locate",
+        clip / "video.mp4",
+        clip / "compass.csv",
+        "--site",
+        site_dir,
+        "--work",
+        work,
+        *extra,
+    )
+
+
+def one_error_line(result) -> str:
+    assert "Traceback" not in result.stderr
+    lines = [ln for ln in result.stderr.splitlines() if ln.strip()]
+    errors = [ln for ln in lines if ln.startswith("Error:")]
+    assert len(errors) == 1, result.stderr
+    return errors[0]
+
+
+def test_stages_lists_every_builtin():
+    result = run_cli("stages", "--json")
+    assert result.returncode == 0, result.stderr
+    found = {(s["kind"], s["name"]) for s in json.loads(result.stdout)["stages"]}
+    for kind, name in [
+        ("detect", "oracle"),
+        ("track", "iou"),
+        ("identify", "tenengrad"),
+        ("filter", "hmm"),
+        ("filter", "argmax"),
+        ("locate", "ga"),
+        ("locate", "de"),
+        ("locate", "mean"),
+        ("locate", "robust"),
+    ]:
+        assert (kind, name) in found
+    oracle = next(s for s in json.loads(result.stdout)["stages"] if s["name"] == "oracle")
+    assert not oracle["default"]
+
+
+def test_locate_end_to_end_with_oracle(clip, site_dir):
+    result = locate(clip, site_dir, *ORACLE, "--json")
+    assert result.returncode == 0, result.stderr
+    loc = json.loads(result.stdout)
+    for key in (
+        "success",
+        "reason",
+        "xy_m",
+        "uncertainty_m",
+        "landmarks",
+        "compass_bias_deg",
+        "timings_s",
+    ):
+        assert key in loc
+    assert loc["success"]
+    assert math.dist(loc["xy_m"], TRUE_XY) < 1.0
+    assert len(loc["landmarks"]) >= 3
+    assert {"id", "bearing_deg", "residual_deg"} <= set(loc["landmarks"][0])
+    assert set(loc["timings_s"]) >= {"detect", "track", "identify", "filter", "locate"}
+    assert json.loads((clip / "run" / "location.json").read_text())["xy_m"] == loc["xy_m"]
+
+
+def test_without_a_detector_choice_locate_says_none_is_available(clip, site_dir):
+    result = locate(clip, site_dir)
+    assert result.returncode == 2
+    assert "no landmark detector is available" in one_error_line(result)
+
+
+def _run(ctx, workspace, **settings):
+    selection = resolve_selection(stage_registry(), {"detect": "oracle"}, settings)
+    return run_pipeline(ctx, selection, workspace)
+
+
+def test_second_run_is_cached_and_a_conf_change_reruns_only_downstream(clip, site_dir, tmp_path):
+    ctx = open_context(Query(site_dir, clip / "video.mp4", clip / "compass.csv"))
+    workspace = Workspace(tmp_path / "run")
+    first = _run(ctx, workspace)
+    assert not any(r.cached for r in first.records.values())
+    again = _run(ctx, workspace)
+    assert all(r.cached for r in again.records.values())
+    assert again.artifacts["locate"].data == first.artifacts["locate"].data
+    changed = _run(ctx, workspace, filter={"smoothing": 0.5})
+    cached = {kind: r.cached for kind, r in changed.records.items()}
+    assert cached == {
+        "detect": True,
+        "track": True,
+        "identify": True,
+        "filter": False,
+        "locate": False,
+    }
+    forced = run_pipeline(
+        ctx, resolve_selection(stage_registry(), {"detect": "oracle"}), workspace, force={"track"}
+    )
+    assert [k for k, r in forced.records.items() if not r.cached] == ["track"]
+    # track's key did not change, so later stages still match their cached artifacts
+    assert not list(tmp_path.rglob(".partial-*"))
+
+
+def test_run_stage_swaps_the_filter_and_reruns_filter_and_locate(clip, site_dir, tmp_path):
+    work = tmp_path / "run"
+    assert locate(clip, site_dir, *ORACLE, work=work).returncode == 0
+    result = run_cli("run-stage", "filter", work, "--stage", "filter=argmax", "--json")
+    assert result.returncode == 0, result.stderr
+    stages = json.loads(result.stdout)["stages"]
+    assert stages["filter"]["impl"] == "argmax"
+    assert [k for k, s in stages.items() if not s["cached"]] == ["filter", "locate"]
+    assert (work / "filter").is_dir() and len(list((work / "filter").iterdir())) == 2
+
+
+def test_run_folder_from_an_older_schema_is_refused(clip, site_dir, tmp_path):
+    work = tmp_path / "run"
+    assert locate(clip, site_dir, *ORACLE, work=work).returncode == 0
+    run = json.loads((work / "run.json").read_text())
+    (work / "run.json").write_text(json.dumps({**run, "schema_version": 0}))
+    result = run_cli("run-stage", "locate", work)
+    assert result.returncode == 2
+    assert "older sweeploc" in one_error_line(result)
+
+
+class CentroidLocator(Stage):
+    kind, name, version = "locate", "test-centroid", 1
+    description = "mean position of the identified landmarks (a throwaway plugin)"
+    uses = ("site",)
+    default_conf = {"scale": 1.0}
+
+    def run(self, ctx, upstream):
+        ids = [o["landmark"] for o in upstream["filter"].data["observations"]]
+        xy = np.array([ctx.build.landmark_xy[ctx.build.index_of(i)] for i in ids])
+        centre = (xy.mean(axis=0) * self.conf["scale"]).tolist()
+        return Artifact({"success": True, "reason": None, "xy_m": centre, "landmarks": []})
+
+
+class ThrowawayPlugin:
+    @hookimpl
+    def sweeploc_register_stages(self, register):
+        register(CentroidLocator)
+
+
+def test_a_throwaway_plugin_registers_and_runs(clip, site_dir, tmp_path):
+    pm = plugin_manager()
+    plugin = ThrowawayPlugin()
+    pm.register(plugin, name="throwaway")
+    try:
+        registry = stage_registry()
+        assert "test-centroid" in registry.names("locate")
+        ctx = open_context(Query(site_dir, clip / "video.mp4", clip / "compass.csv"))
+        selection = resolve_selection(
+            registry, {"detect": "oracle", "locate": "test-centroid"}, {"locate": {"scale": 1}}
+        )
+        result = run_pipeline(ctx, selection, Workspace(tmp_path / "run"), registry)
+        assert result.artifacts["locate"].data["success"]
+        assert len(result.artifacts["locate"].data["xy_m"]) == 2
+        assert list((tmp_path / "run" / "locate").glob("test-centroid-*/manifest.json"))
+    finally:
+        pm.unregister(plugin)
+    assert "test-centroid" not in stage_registry().names("locate")
+
+
+def test_triangulate_runs_filter_and_locate_on_given_bearings(site_dir, tmp_path):
+    site = load_site(site_dir)
+    observations = []
+    for t, lm in enumerate(site.landmarks[:3]):
+        dx, dy = lm.xy_m[0] - TRUE_XY[0], lm.xy_m[1] - TRUE_XY[1]
+        observations.append(
+            {"landmark": lm.id, "bearing_deg": math.degrees(math.atan2(dx, dy)), "t_s": float(t)}
+        )
+    obs = tmp_path / "obs.json"
+    obs.write_text(json.dumps({"observations": observations}))
+    result = run_cli("triangulate", obs, "--site", site_dir, "--json")
+    assert result.returncode == 0, result.stderr
+    loc = json.loads(result.stdout)
+    assert loc["success"] and math.dist(loc["xy_m"], TRUE_XY) < 0.2
+    one = tmp_path / "one.json"
+    one.write_text(json.dumps({"observations": observations[:1]}))
+    failed = run_cli("triangulate", one, "--site", site_dir, "--json")
+    assert failed.returncode == 1
+    assert json.loads(failed.stdout)["success"] is False
+    assert "fewer than 2" in one_error_line(failed)
+
+
+def _compass(tmp_path, text):
+    path = tmp_path / "compass.csv"
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize(
+    "case, expected",
+    [
+        ("missing_video", "does not exist"),
+        ("corrupt_video", "cannot be read"),
+        ("empty_compass", "compass"),
+        ("short_compass", "covers"),
+        ("unordered_compass", "order"),
+        ("radians_compass", "radians"),
+        ("nan_compass", "row"),
+        ("unknown_stage", "choose from"),
+        ("unknown_setting", "has no such setting"),
+        ("unbuilt_site", "has not been built"),
+    ],
+)
+def test_bad_input_gives_one_clear_line(case, expected, clip, site_dir, tmp_path):
+    video, compass, site = clip / "video.mp4", clip / "compass.csv", site_dir
+    extra = list(ORACLE)
+    if case == "missing_video":
+        video = tmp_path / "nope.mp4"
+    elif case == "corrupt_video":
+        video = tmp_path / "video.mp4"
+        video.write_text("not a video")
+    elif case == "empty_compass":
+        compass = _compass(tmp_path, "")
+    elif case == "short_compass":
+        compass = _compass(tmp_path, "t_s,heading_deg\n0,10\n0.5,20\n1.0,30\n")
+    elif case == "unordered_compass":
+        compass = _compass(tmp_path, "t_s,heading_deg\n0,10\n2,20\n1,30\n3,40\n")
+    elif case == "radians_compass":
+        rows = "".join(f"{t / 10},{t / 10}\n" for t in range(40))
+        compass = _compass(tmp_path, "t_s,heading_deg\n" + rows)
+    elif case == "nan_compass":
+        compass = _compass(tmp_path, "t_s,heading_deg\n0,10\n1,nan\n2,30\n3,40\n")
+    elif case == "unknown_stage":
+        extra = ["--stage", "detect=nope"]
+    elif case == "unknown_setting":
+        extra += ["--set", "filter.no_such_key=1"]
+    elif case == "unbuilt_site":
+        site = tmp_path / "fresh"
+        shutil.copytree(TINY_SITE, site, ignore=shutil.ignore_patterns("build"))
+    work = tmp_path / "run"
+    result = run_cli("locate", video, compass, "--site", site, "--work", work, *extra)
+    assert result.returncode == 2, result.stderr
+    assert expected in one_error_line(result)
+    assert not work.exists()

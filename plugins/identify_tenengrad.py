@@ -19,6 +19,7 @@ import math
 import cv2
 import numpy as np
 
+from sweeploc_cli.errors import InputError
 from sweeploc_cli.hookspecs import hookimpl
 from sweeploc_cli.stages import Artifact, Stage
 
@@ -39,6 +40,10 @@ class TenengradIdentifier(Stage):
     }
 
     def run(self, ctx, upstream) -> Artifact:
+        if self.conf["combine"] not in ("log", "linear"):
+            raise InputError(
+                f"identify.combine must be 'log' or 'linear', not {self.conf['combine']!r}"
+            )
         track = upstream["track"]
         ids = track.data["landmarks"]
         arrays = track.arrays

@@ -100,6 +100,7 @@ def compute_site_build(
         grid_visible=visible,
         grid_step_m=float(grid_step_m),
         sweeps=int(sweeps),
+        params=build_params(sweeps, grid_step_m, seed),
     )
 
 
@@ -122,7 +123,9 @@ def _reporter(progress, name: str, total: int):
 def default_build_dirs(site: Site) -> list[Path]:
     """SITE/build first; a per-user cache folder for sites in read-only places."""
     cache_root = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
-    return [site.folder / "build", cache_root / "sweeploc" / "sites" / site.name]
+    # Named by the site's folder, so two sites that share a name never share a build.
+    where = hashlib.sha256(str(Path(site.folder).resolve()).encode()).hexdigest()[:8]
+    return [site.folder / "build", cache_root / "sweeploc" / "sites" / f"{site.name}-{where}"]
 
 
 def save_site_build(build: SiteBuild, folder: Path, params: dict, elapsed_s: float) -> Path:
@@ -221,6 +224,7 @@ def load_site_build(site: Site, folders: list[Path] | None = None) -> SiteBuild:
         grid_visible=grid_visible,
         grid_step_m=float(manifest["params"]["grid_step_m"]),
         sweeps=int(manifest["params"]["sweeps"]),
+        params=dict(manifest["params"]),
     )
 
 

@@ -205,8 +205,10 @@ def locate_cmd(
     ctx = open_context(query)
     workspace = Workspace(work or Path(video).with_suffix(".sweeploc"))
     _check_workspace(workspace, query)
-    workspace.write_run({"query": query.as_dict(), "selection": vars(selection)})
-    _run_and_report(ctx, selection, workspace, registry, KINDS, set(force), (), as_json, plot)
+    run = {"query": query.as_dict(), "selection": vars(selection)}
+    _run_and_report(
+        ctx, selection, workspace, registry, KINDS, set(force), (), as_json, plot, save_run=run
+    )
 
 
 def _check_workspace(workspace, query) -> None:
@@ -223,8 +225,19 @@ def _check_workspace(workspace, query) -> None:
 
 
 def _run_and_report(
-    ctx, selection, workspace, registry, kinds, force, require_cached, as_json, plot, upstream=None
+    ctx,
+    selection,
+    workspace,
+    registry,
+    kinds,
+    force,
+    require_cached,
+    as_json,
+    plot,
+    upstream=None,
+    save_run=None,
 ) -> None:
+    """Run the stages, save run.json only once they succeeded, and report the location."""
     from .artifacts import write_json_atomic
     from .pipeline import run_pipeline
 
@@ -239,6 +252,8 @@ def _run_and_report(
         result = run_pipeline(
             ctx, selection, workspace, registry, kinds, force, require_cached, upstream, tell
         )
+    if save_run is not None:
+        workspace.write_run(save_run)
     location = dict(result.artifacts["locate"].data)
     location["timings_s"] = result.timings()
     location["stages"] = {
@@ -316,8 +331,6 @@ def run_stage_cmd(kind, run, choices, settings, only, as_json, plot) -> None:
     start = KINDS.index(kind)
     kinds = KINDS if not only else KINDS[: start + 1]
     ctx = open_context(query)
-    if not only:
-        workspace.write_run({"query": query.as_dict(), "selection": vars(selection)})
     if only and kind != "locate":
         from .pipeline import run_pipeline
 
@@ -331,12 +344,24 @@ def run_stage_cmd(kind, run, choices, settings, only, as_json, plot) -> None:
             "key": record.key[:8],
             "elapsed_s": round(record.elapsed_s, 4),
         }
-        emit_json(summary) if as_json else stdout.print(
-            f"reran {kind}={record.impl} ({record.elapsed_s:.3f} s) in {run}"
-        )
+        if as_json:
+            emit_json(summary)
+        else:
+            stdout.print(f"reran {kind}={record.impl} ({record.elapsed_s:.3f} s) in {run}")
         return
+    # The new choice becomes the run's own once it has run: a failed rerun leaves run.json as is.
+    save_run = None if only else {"query": saved["query"], "selection": vars(selection)}
     _run_and_report(
-        ctx, selection, workspace, registry, kinds, {kind}, set(KINDS[:start]), as_json, plot
+        ctx,
+        selection,
+        workspace,
+        registry,
+        kinds,
+        {kind},
+        set(KINDS[:start]),
+        as_json,
+        plot,
+        save_run=save_run,
     )
 
 

@@ -89,6 +89,8 @@ def resolve_selection(
     confs = {k: dict(v) for k, v in (base.confs if base else {}).items()}
     for kind, name in (choices or {}).items():
         registry.get(kind, name)  # unknown kind or name: a usage error listing the choices
+        if kind not in kinds:
+            raise InputError(f"--stage {kind}={name}: this command does not run a {kind} stage")
         if names.get(kind) != name:
             confs.pop(kind, None)  # another implementation: the old conf does not apply
         names[kind] = name
@@ -96,18 +98,38 @@ def resolve_selection(
         if kind not in names:
             names[kind] = default_stage(registry, kind)
     for kind, conf in (settings or {}).items():
-        if kind not in names:
+        if kind not in KINDS:
             raise InputError(f"--set {kind}.*: unknown stage kind; choose from {', '.join(KINDS)}")
+        if kind not in kinds:
+            raise InputError(f"--set {kind}.*: this command does not run a {kind} stage")
         cls = registry.get(kind, names[kind])
-        unknown = sorted(set(conf) - set(cls.default_conf))
-        if unknown:
-            known = ", ".join(sorted(cls.default_conf)) or "none"
-            raise InputError(
-                f"--set {kind}.{unknown[0]}: {kind}={cls.name} has no such setting "
-                f"(it has: {known})"
-            )
+        for key, value in conf.items():
+            check_setting(cls, key, value)
         confs.setdefault(kind, {}).update(conf)
     return Selection(names, confs)
+
+
+def check_setting(cls: type[Stage], key: str, value) -> None:
+    """A --set value must name a known setting and have the type of its default."""
+    where = f"--set {cls.kind}.{key}"
+    if key not in cls.default_conf:
+        known = ", ".join(sorted(cls.default_conf)) or "none"
+        raise InputError(f"{where}: {cls.kind}={cls.name} has no such setting (it has: {known})")
+    default = cls.default_conf[key]
+    if isinstance(default, bool):
+        ok = isinstance(value, bool)
+        expected = "true or false"
+    elif isinstance(default, int | float):
+        ok = isinstance(value, int | float) and not isinstance(value, bool)
+        ok = ok and value == value and abs(value) != float("inf")  # finite
+        expected = "a finite number"
+    elif isinstance(default, str):
+        ok = isinstance(value, str)
+        expected = "text"
+    else:
+        return  # None or a structure: the stage checks it
+    if not ok:
+        raise InputError(f"{where}: expected {expected}, got {value!r}")
 
 
 def default_stage(registry: StageRegistry, kind: str) -> str:
@@ -170,7 +192,7 @@ def input_digests(ctx: StageContext, stage: Stage) -> dict[str, str]:
         elif name == "compass":
             digests[name] = ctx.compass.digest() if ctx.compass else None
         elif name == "site":
-            digests[name] = ctx.build.site_hash + f"/sweeps={ctx.build.sweeps}"
+            digests[name] = ctx.build.digest()
         elif name == "prior":
             digests[name] = None if ctx.prior is None else json.dumps(vars(ctx.prior))
         elif name == "camera":

@@ -29,6 +29,13 @@ class SiteBuild:
     grid_visible: np.ndarray
     grid_step_m: float
     sweeps: int
+    params: dict | None = None  # the build parameters (seed, grid step, ...) from build.json
+
+    def digest(self) -> str:
+        """What stages reading the build key their cache on: site content and build parameters."""
+        import json
+
+        return f"{self.site_hash}/{json.dumps(self.params or {}, sort_keys=True)}"
 
     def transitions(self, direction: str, smoothing: float = 0.0) -> np.ndarray:
         """Row-stochastic A[i, j] = P(next = j | current = i) for a 'cw' or 'ccw' sweep.

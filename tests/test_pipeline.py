@@ -239,6 +239,7 @@ def _compass(tmp_path, text):
         ("nan_compass", "row"),
         ("unknown_stage", "choose from"),
         ("unknown_setting", "has no such setting"),
+        ("bad_setting_type", "expected a finite number"),
         ("unbuilt_site", "has not been built"),
     ],
 )
@@ -265,6 +266,8 @@ def test_bad_input_gives_one_clear_line(case, expected, clip, site_dir, tmp_path
         extra = ["--stage", "detect=nope"]
     elif case == "unknown_setting":
         extra += ["--set", "filter.no_such_key=1"]
+    elif case == "bad_setting_type":
+        extra += ["--set", "filter.smoothing=lots"]
     elif case == "unbuilt_site":
         site = tmp_path / "fresh"
         shutil.copytree(TINY_SITE, site, ignore=shutil.ignore_patterns("build"))

@@ -29,7 +29,7 @@ NEARBY_SCALE_M = 6.0
 class OracleDetector(Stage):
     kind = "detect"
     name = "oracle"
-    version = 1
+    version = 2
     description = "reads truth.json beside a simulated clip (testing only; never a default)"
     uses = ("video",)
     default_allowed = False
@@ -39,7 +39,9 @@ class OracleDetector(Stage):
         "confusion": 0.0,  # share of landmark appearances that peak on a wrong landmark
         "confusion_per": "appearance",  # or "detection": each detection decides alone
         "min_visible": 0.5,  # visible_fraction a board needs to be detected
-        "min_box_px": 8.0,  # smaller boards are missed, as by a real detector
+        # A board whose box is shorter than this is missed: CNN detectors at 800x600 lose
+        # objects below ~12-16 px (a 0.6 m board beyond ~35 m here).
+        "min_box_px": 12.0,
         "box_noise_px": 1.0,  # std of the box jitter
         "seed": 0,
     }

@@ -29,7 +29,7 @@ EPS = 1e-6
 class TenengradIdentifier(Stage):
     kind = "identify"
     name = "tenengrad"
-    version = 1
+    version = 2
     description = "sharpness-weighted landmark probabilities, key frame and bearing per sequence"
     uses = ("video", "compass", "camera")
     default_conf = {
@@ -85,19 +85,37 @@ class TenengradIdentifier(Stage):
                 }
             )
             etas.append(eta)
-        order = np.argsort([o["t_s"] for o in observations], kind="stable")
+        duration = (ctx.video.info.frame_count - 1) / ctx.video.info.fps
+        direction = ctx.compass.direction(0.0, duration)
+        angles = _sweep_angles(ctx, [o["bearing_deg"] for o in observations], direction)
+        # The HMM's transitions are defined by the order of rotation (paper 5.2), so the
+        # observations go in that order, which is not always key-frame time order.
+        order = np.lexsort(([o["t_s"] for o in observations], angles))
+        for o, angle in zip(observations, angles, strict=True):
+            o["sweep_angle_deg"] = round(float(angle), 3)
         observations = [observations[i] for i in order]
         eta_array = np.array([etas[i] for i in order], np.float32).reshape(-1, len(ids))
-        duration = (ctx.video.info.frame_count - 1) / ctx.video.info.fps
         return Artifact(
             data={
                 "landmarks": ids,
-                "direction": ctx.compass.direction(0.0, duration),
+                "direction": direction,
                 "combine": self.conf["combine"],
                 "observations": observations,
             },
             arrays={"eta": eta_array, "sharpness": sharpness.astype(np.float32)},
         )
+
+
+def _sweep_angles(ctx, bearings_deg, direction: str) -> np.ndarray:
+    """How far the sweep had turned when each bearing was met, from the first frame's edge."""
+    if not bearings_deg:
+        return np.zeros(0)
+    start = float(ctx.compass.heading_at(np.array([0.0]))[0])
+    half_view = ctx.camera.hfov_deg / 2 + 5.0  # boards already in the first frame come first
+    bearings = np.asarray(bearings_deg, float)
+    if direction == "cw":
+        return np.mod(bearings - (start - half_view), 360.0)
+    return np.mod((start + half_view) - bearings, 360.0)
 
 
 def tenengrad(gray: np.ndarray) -> float:

@@ -13,18 +13,21 @@ from scipy.optimize import linear_sum_assignment
 
 from sweeploc_cli.hookspecs import hookimpl
 from sweeploc_cli.stages import Artifact, Stage
+from sweeploc_cli.tracks import merge_fragments, roi_bearings_deg
 
 
 class IouTracker(Stage):
     kind = "track"
     name = "iou"
-    version = 1
+    version = 2
     description = "links detections by IoU after compass-predicted motion"
     uses = ("compass", "camera")
     default_conf = {
         "min_iou": 0.2,
         "max_gap_frames": 6,  # a track survives this many frames without a match
         "same_class": True,  # only link boxes whose top landmark agrees, unless they overlap well
+        "margin_px": 6.0,  # boxes are grown by this before IoU, so small far boards still link
+        "merge_bearing_deg": 2.0,  # join fragments pointing the same way (sweeploc_cli/tracks.py)
     }
 
     def run(self, ctx, upstream) -> Artifact:
@@ -35,6 +38,7 @@ class IouTracker(Stage):
         order = np.argsort(frame_index, kind="stable")
         fps = ctx.video.info.fps if ctx.video is not None else 30.0
         seq = np.full(len(frame_index), -1, np.int32)
+        margin = float(self.conf["margin_px"])
         open_tracks: list[dict] = []
         next_id = 0
         for frame in np.unique(frame_index):
@@ -45,7 +49,7 @@ class IouTracker(Stage):
             predicted = np.array(
                 [_predict(t["box"], t["frame"], frame, fps, ctx) for t in open_tracks]
             ).reshape(-1, 4)
-            cost = 1.0 - _iou(predicted, boxes[rows])
+            cost = 1.0 - _iou(_grow(predicted, margin), _grow(boxes[rows], margin))
             if self.conf["same_class"] and len(open_tracks) and len(rows):
                 top_new = probs[rows, :-1].argmax(axis=1)
                 top_old = np.array([t["top"] for t in open_tracks])
@@ -72,6 +76,12 @@ class IouTracker(Stage):
                     )
                     next_id += 1
         keep = order[seq[order] >= 0]
+        sequence = seq[keep]
+        if len(keep) and ctx.compass is not None and self.conf["merge_bearing_deg"] > 0:
+            bearings = roi_bearings_deg(ctx, frame_index[keep], boxes[keep])
+            sequence = merge_fragments(
+                sequence, frame_index[keep], boxes[keep], bearings, self.conf["merge_bearing_deg"]
+            )
         return Artifact(
             data={
                 "tracker": self.name,
@@ -79,7 +89,7 @@ class IouTracker(Stage):
                 "landmarks": upstream["detect"].data["landmarks"],
             },
             arrays={
-                "sequence": seq[keep],
+                "sequence": sequence,
                 "frame_index": frame_index[keep].astype(np.int32),
                 "box_xywh": boxes[keep].astype(np.float32),
                 "probs": probs[keep],
@@ -101,6 +111,13 @@ def _predict(box, from_frame, to_frame, fps, ctx) -> np.ndarray:
         return np.array([x, y, w, h], float)
     centre = cx + f * np.tan(angle)
     return np.array([centre - w / 2, y, w, h], float)
+
+
+def _grow(boxes: np.ndarray, margin: float) -> np.ndarray:
+    grown = np.array(boxes, float).reshape(-1, 4)
+    grown[:, :2] -= margin
+    grown[:, 2:] += 2 * margin
+    return grown
 
 
 def _iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -29,7 +29,13 @@ log = logging.getLogger(__name__)
 
 SCHEMA = "sweeploc.site_build"
 SCHEMA_VERSION = 1
-BUILD_VERSION = 1  # bump when the products change for the same site and parameters
+BUILD_VERSION = 2  # bump when the products change for the same site and parameters
+# How far and how obliquely a board can still be detected in an 800x600 sweep: a 0.6 m tall
+# board is ~12 px tall at 35 m, a 0.85 m one at 50 m. Wider than the 30 m / 75 degrees a
+# person would call "in view", because both uses below must not rule out what a detector
+# reports: the HMM would relabel a real far detection, and locate would veto it.
+DETECTABLE_RANGE_M = 50.0
+DETECTABLE_MAX_VIEW_ANGLE_DEG = 80.0
 DEFAULT_SWEEPS = 16_000  # N_s of the paper (Table 4)
 DEFAULT_GRID_STEP_M = 0.5
 DEFAULT_SEED = 0
@@ -83,12 +89,21 @@ def compute_site_build(
     if not len(grid):
         raise InputError(f"{site.name}: no accessible cell of {grid_step_m} m")
     report = _reporter(progress, "visibility grid", len(grid))
-    visible = geometry.visibility_matrix(grid, progress=report)
+    visible = geometry.visibility_matrix(
+        grid, DETECTABLE_RANGE_M, DETECTABLE_MAX_VIEW_ANGLE_DEG, progress=report
+    )
     # Two landmarks are "in line of sight of each other" (eq. 27) when one can see both.
     covisible = (visible.T.astype(np.int32) @ visible.astype(np.int32)) > 0
     rng = np.random.default_rng(seed)
     report = _reporter(progress, "simulated sweeps", sweeps)
-    counts = simulate_sweep_counts(geometry, sweeps, rng, progress=report)
+    counts = simulate_sweep_counts(
+        geometry,
+        sweeps,
+        rng,
+        progress=report,
+        max_range_m=DETECTABLE_RANGE_M,
+        max_view_angle_deg=DETECTABLE_MAX_VIEW_ANGLE_DEG,
+    )
     return SiteBuild(
         site=site,
         site_hash=site_content_hash(site),

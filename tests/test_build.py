@@ -7,7 +7,12 @@ import numpy as np
 import pytest
 from conftest import TINY_SITE, run_cli
 
-from sweeploc_cli.build import build_site, load_site_build
+from sweeploc_cli.build import (
+    DETECTABLE_MAX_VIEW_ANGLE_DEG,
+    DETECTABLE_RANGE_M,
+    build_site,
+    load_site_build,
+)
 from sweeploc_cli.errors import InputError
 from sweeploc_cli.site import load_site
 
@@ -32,7 +37,9 @@ def test_build_products_are_consistent(site_copy):
     assert site.geometry.is_accessible(build.grid_xy).all()
     # each cell's visibility row is what the per-point query says
     for c in range(0, len(build.grid_xy), 37):
-        expected = site.geometry.visible_landmarks(build.grid_xy[c])
+        expected = site.geometry.visible_landmarks(
+            build.grid_xy[c], DETECTABLE_RANGE_M, DETECTABLE_MAX_VIEW_ANGLE_DEG
+        )
         assert np.flatnonzero(build.grid_visible[c]).tolist() == expected.tolist()
     a = build.transitions("cw", smoothing=0.1)
     assert np.allclose(a.sum(axis=1), 1.0)

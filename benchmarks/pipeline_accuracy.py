@@ -108,6 +108,37 @@ def run_query(args) -> list[dict]:
     return rows
 
 
+def time_stages(site_dir: Path, queries: list[Path], confusion: float, repeats: int = 5) -> dict:
+    """Median wall time (ms) of each filter and locator, run alone in this process, warmed up.
+
+    The accuracy pass runs queries in parallel, so its stage times include contention; this
+    pass times one stage at a time on the cached upstream artifacts.
+    """
+    from sweeploc_cli.pipeline import Query, open_context, resolve_selection, run_pipeline
+    from sweeploc_cli.plugins import stage_registry
+    from sweeploc_cli.workspace import Workspace
+
+    registry = stage_registry()
+    times: dict[str, list[float]] = {}
+    for query_dir in queries:
+        ctx = open_context(Query(site_dir, query_dir / "video.mp4", query_dir / "compass.csv"))
+        workspace = Workspace(CACHE / "runs" / f"{query_dir.parent.name}-{query_dir.name}")
+        choice = {"detect": "oracle", "filter": "hmm"}
+        selection = resolve_selection(registry, choice, {"detect": {"confusion": confusion}})
+        artifacts = run_pipeline(ctx, selection, workspace, registry).artifacts
+        stages = [("filter", name) for name in FILTERS] + [("locate", n) for n in LOCATORS]
+        for kind, name in stages:
+            stage = registry.get(kind, name)()
+            stage.run(ctx, artifacts)  # warm-up: lazy imports, caches
+            samples = []
+            for _ in range(repeats):
+                started = time.perf_counter()
+                stage.run(ctx, artifacts)
+                samples.append(time.perf_counter() - started)
+            times.setdefault(f"{kind}={name}", []).append(1000 * float(np.median(samples)))
+    return {name: float(np.median(v)) for name, v in times.items()}
+
+
 def summarise(rows: list[dict]) -> list[dict]:
     groups: dict[tuple, list[dict]] = {}
     for r in rows:
@@ -157,6 +188,7 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--confusion", type=float, nargs="+", default=[0.0, 0.15])
     parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
+    parser.add_argument("--timing-queries", type=int, default=10)
     args = parser.parse_args(argv)
     site_dir = Path(args.site).resolve()
     dataset = ensure_dataset(site_dir, args.queries, args.seed)
@@ -172,14 +204,20 @@ def main(argv=None) -> int:
             print(f"\r{done}/{len(jobs)} queries", end="", file=sys.stderr, flush=True)
     print(file=sys.stderr)
     table = summarise(rows)
+    timing = time_stages(site_dir, queries[: args.timing_queries], max(args.confusion))
     (CACHE / "pipeline_accuracy.json").write_text(
-        json.dumps({"rows": rows, "table": table}, indent=1)
+        json.dumps({"rows": rows, "table": table, "timing_ms": timing}, indent=1)
     )
     print(
         f"{len(queries)} queries of {dataset.name}, {time.perf_counter() - started:.0f} s, "
         f"jobs {args.jobs}, {time.strftime('%Y-%m-%d')}"
     )
     print(markdown(table))
+    print()
+    print(f"Stage time alone (median over {args.timing_queries} queries, one process, ms):")
+    print("| stage | ms |\n|---|---|")
+    for name, ms in timing.items():
+        print(f"| {name} | {ms:.2f} |")
     return 0
 
 

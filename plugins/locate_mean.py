@@ -1,0 +1,81 @@
+"""locate=mean: the plain mean of the pairwise bearing-line intersections (the paper's "w/o Opt").
+
+No compass-error model: every valid intersection of eq. 23 with the raw bearings counts the
+same. The estimate is moved onto the accessible floor if it falls off it.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from sweeploc_cli.hookspecs import hookimpl
+from sweeploc_cli.locate_result import (
+    crb_or_none,
+    failure,
+    intersection_records,
+    location_result,
+    observations_of,
+    snap_to_accessible,
+    spread_covariance,
+    too_few_landmarks,
+    usable_sightings,
+)
+from sweeploc_cli.stages import Artifact, Stage
+from sweeploc_cli.triangulation import (
+    bearings_deg,
+    crb_position_covariance,
+    pair_indices,
+    pairwise_intersections,
+    wrap_deg,
+)
+
+log = logging.getLogger(__name__)
+
+
+class MeanIntersectionLocator(Stage):
+    kind = "locate"
+    name = "mean"
+    version = 1
+    description = "unweighted mean of the pairwise bearing-line intersections (paper: w/o Opt)"
+    uses = ("site",)
+    default_conf = {
+        "sigma_deg": 4.0,  # per-bearing noise, for the reported CRB
+        "bias_prior_deg": 10.0,  # compass bias std, for the reported CRB
+    }
+
+    def run(self, ctx, upstream) -> Artifact:
+        return Artifact(data=self.locate(ctx.site, ctx.build, observations_of(upstream)))
+
+    def locate(self, site, build, observations: list[dict]) -> dict:
+        sightings = usable_sightings(observations, build)
+        too_few = too_few_landmarks(self.name, sightings)
+        if too_few is not None:
+            return too_few
+        pairs = pair_indices(len(sightings))
+        xy, valid = pairwise_intersections(sightings.xy, sightings.bearing_deg, pairs)
+        if not valid.any():
+            return failure(self.name, "no two bearing lines intersect", sightings)
+        estimate, _ = snap_to_accessible(site, xy[valid].mean(axis=0))
+        sigma, prior = float(self.conf["sigma_deg"]), float(self.conf["bias_prior_deg"])
+        covariance = spread_covariance(xy[valid], np.ones(int(valid.sum())), estimate)
+        crb_cov = crb_position_covariance(estimate, sightings.xy, sigma, prior)
+        if crb_cov is not None:
+            covariance = covariance + crb_cov
+        residual = wrap_deg(sightings.bearing_deg - bearings_deg(estimate, sightings.xy))
+        return location_result(
+            self.name,
+            sightings,
+            estimate,
+            covariance,
+            residual,
+            np.ones(len(sightings), bool),
+            crb_or_none(estimate, sightings, sigma, prior),
+            intersection_records(sightings.ids, pairs, xy, valid, valid.astype(float)),
+        )
+
+
+@hookimpl
+def sweeploc_register_stages(register):
+    register(MeanIntersectionLocator)

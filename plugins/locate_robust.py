@@ -1,0 +1,311 @@
+"""locate=robust: position and one common compass bias, robust to mis-identified landmarks.
+
+Model: observed bearing = true bearing(x, y) + b + noise (sigma), b ~ N(0, bias_prior), and some
+observations are wrong (a mis-identified landmark). A phone compass indoors is off by a
+roughly constant bias during a 6-8 s sweep, so one bias explains the bearings far better than
+the paper's free per-landmark errors, which can make any position consistent.
+
+1. Hypotheses on the site build's accessible grid: for each cell, the residuals r_n to every
+   landmark and candidate biases b in {r_n} + {0}; score each (cell, b) by the truncated
+   quadratic MSAC cost sum_n min(wrap(r_n - b)^2, T^2) / sigma^2 + b^2 / sigma_b^2, counting
+   a landmark the cell cannot see as an outlier; then the inliers' closed-form MAP bias and a
+   rescore. All cells at once in numpy.
+2. Refine (x, y, b) from the best cell with a Cauchy-loss least squares on the inliers plus the
+   bias-prior residual; re-check the inliers at the refined point.
+3. Stay on the accessible floor: a refined point less than a grid step off it is moved onto
+   it; farther off, the previous estimate (at first the best cell) is kept.
+4. Covariance sigma^2 (J^T J)^-1 at the solution; CRB of the inliers at the estimate.
+
+location.json: compass_bias_deg is b; compass_errors_deg is each landmark's total error
+(observed minus predicted bearing, i.e. b plus its residual), which shows how far off an
+outlier was.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from sweeploc_cli.hookspecs import hookimpl
+from sweeploc_cli.locate_result import (
+    Sightings,
+    crb_or_none,
+    failure,
+    intersection_records,
+    location_result,
+    observations_of,
+    snap_to_accessible,
+    too_few_landmarks,
+    usable_sightings,
+)
+from sweeploc_cli.stages import Artifact, Stage
+from sweeploc_cli.triangulation import (
+    bearing_gradient_rad,
+    bearings_deg,
+    pair_indices,
+    pair_weights,
+    pairwise_intersections,
+    weighted_centre,
+    wrap_deg,
+)
+
+log = logging.getLogger(__name__)
+
+REFINE_ROUNDS = 3  # refine, re-check inliers, refine again while the inlier set changes
+
+
+@dataclass(frozen=True)
+class RobustParams:
+    sigma_deg: float
+    bias_prior_deg: float
+    threshold_deg: float
+    min_inliers: int
+    dilation_cells: int
+
+    @classmethod
+    def from_conf(cls, conf: dict) -> RobustParams:
+        params = cls(
+            float(conf["sigma_deg"]),
+            float(conf["bias_prior_deg"]),
+            float(conf["inlier_threshold_deg"]),
+            int(conf["min_inliers"]),
+            int(conf["visibility_dilation_cells"]),
+        )
+        if params.sigma_deg <= 0 or params.bias_prior_deg <= 0 or params.threshold_deg <= 0:
+            raise ValueError("sigma_deg, bias_prior_deg and inlier_threshold_deg must be > 0")
+        if params.min_inliers < 2:
+            raise ValueError(f"min_inliers must be at least 2, got {params.min_inliers}")
+        if params.dilation_cells < 0:
+            raise ValueError("visibility_dilation_cells must not be negative")
+        return params
+
+    @property
+    def shrink(self) -> float:
+        """sigma^2 / sigma_b^2: how many observations' worth of pull the zero-bias prior has."""
+        return (self.sigma_deg / self.bias_prior_deg) ** 2
+
+
+@dataclass
+class Hypothesis:
+    cell: int
+    xy: np.ndarray
+    bias_deg: float
+    inlier: np.ndarray  # (N,) bool
+    cost: float
+
+
+def grid_hypothesis(
+    grid_xy: np.ndarray, visible: np.ndarray, sightings: Sightings, p: RobustParams
+) -> Hypothesis:
+    """The best (cell, bias) under the MSAC cost, with the inliers' MAP bias (step 1).
+
+    grid_xy (C, 2); visible (C, N): observation n's landmark can be seen from cell c.
+    Branch and bound: a cell that cannot see k of the landmarks costs at least k T^2 / sigma^2,
+    so the cells that see the most are scored first and the rest only if that bound could beat
+    the best score found (usually few: most cells see only some of the observed boards).
+    """
+    floor = (visible.shape[1] - visible.sum(axis=1)) * (p.threshold_deg / p.sigma_deg) ** 2
+    first = np.flatnonzero(floor == floor.min())
+    bias, cost = _score_cells(grid_xy[first], visible[first], sightings, p)
+    rest = np.flatnonzero((floor > floor.min()) & (floor < cost.min()))
+    if len(rest):
+        more_bias, more_cost = _score_cells(grid_xy[rest], visible[rest], sightings, p)
+        first = np.concatenate([first, rest])
+        bias, cost = np.concatenate([bias, more_bias]), np.concatenate([cost, more_cost])
+    best = int(np.argmin(cost))
+    cell, b = int(first[best]), float(bias[best])
+    residual = wrap_deg(sightings.bearing_deg - bearings_deg(grid_xy[cell], sightings.xy) - b)
+    inlier = visible[cell] & (residual**2 <= p.threshold_deg**2)
+    return Hypothesis(cell, np.array(grid_xy[cell], float), b, inlier, float(cost[best]))
+
+
+def _score_cells(grid_xy, visible, sightings: Sightings, p: RobustParams):
+    """(bias (M,), cost (M,)): each cell's best candidate bias, then its inliers' MAP bias.
+
+    Float32 is ample for ranking hypotheses (the refinement works in float64) and is faster.
+    """
+    grid = np.asarray(grid_xy, np.float32)
+    predicted = bearings_deg(grid, sightings.xy.astype(np.float32))
+    residual = wrap_deg(sightings.bearing_deg.astype(np.float32) - predicted).astype(np.float32)
+    t2 = np.float32(p.threshold_deg**2)
+    candidates = np.concatenate([residual, np.zeros((len(grid), 1), np.float32)], axis=1)
+    cost = _msac_cost(residual[:, None, :], candidates[:, :, None], visible[:, None, :], p, t2)
+    rows = np.arange(len(grid))
+    best = np.argmin(cost, axis=1)
+    bias, cost = candidates[rows, best], cost[rows, best]
+    # The inliers' closed-form MAP bias: their mean residual shrunk towards 0 by the prior.
+    offset = wrap_deg(residual - bias[:, None])
+    inlier = visible & (offset**2 <= t2)
+    refined = np.sum(inlier * (bias[:, None] + offset), axis=1) / (inlier.sum(axis=1) + p.shrink)
+    refined = wrap_deg(refined).astype(np.float32)
+    refined_cost = _msac_cost(residual, refined[:, None], visible, p, t2)
+    better = refined_cost < cost
+    return np.where(better, refined, bias), np.where(better, refined_cost, cost)
+
+
+def _msac_cost(residual, bias, visible, p: RobustParams, t2) -> np.ndarray:
+    """sum_n min(wrap(r_n - b)^2, T^2) / sigma^2 + b^2 / sigma_b^2 (last axis = observations).
+
+    residual and bias lie in [-180, 180), so |wrap(r - b)| = min(|r - b|, 360 - |r - b|);
+    computed in place because for every cell and candidate this is the hot loop.
+    """
+    error = residual - bias
+    np.abs(error, out=error)
+    np.minimum(error, 360 - error, out=error)
+    np.square(error, out=error)
+    np.minimum(error, t2, out=error)
+    np.copyto(error, t2, where=~visible)  # line-of-sight veto: an unseen landmark is an outlier
+    bias_term = np.square(np.asarray(bias)[..., 0] / np.float32(p.bias_prior_deg))
+    return error.sum(axis=-1) / np.float32(p.sigma_deg**2) + bias_term
+
+
+def dilated_visibility(build, landmarks: np.ndarray, cells: int) -> np.ndarray:
+    """(C, N) visibility of `landmarks` from each cell or any cell within `cells` steps of it.
+
+    A cell centre can be up to half a step from the user; near a doorway or a corner that
+    half step decides whether a board is in sight, so the veto uses the neighbourhood.
+    """
+    visible = np.asarray(build.grid_visible, bool)[:, landmarks]
+    if cells == 0 or not len(visible):
+        return visible
+    ij = np.rint((build.grid_xy - build.grid_xy.min(axis=0)) / build.grid_step_m).astype(int)
+    ij += cells
+    raster = np.zeros((*(ij.max(axis=0) + 1 + cells), len(landmarks)), bool)
+    raster[ij[:, 0], ij[:, 1]] = visible
+    rows, cols = raster.shape[:2]
+    grown = raster.copy()
+    for di in range(-cells, cells + 1):
+        for dj in range(-cells, cells + 1):
+            grown[cells:-cells, cells:-cells] |= raster[
+                cells + di : rows - cells + di, cells + dj : cols - cells + dj
+            ]
+    return grown[ij[:, 0], ij[:, 1]]
+
+
+def refine(start: Hypothesis, sightings: Sightings, p: RobustParams) -> tuple[np.ndarray, float]:
+    """Cauchy-loss least squares over (x, y, b) on the inliers (step 2): ((x, y), b)."""
+    from scipy.optimize import least_squares
+
+    z = sightings.xy[start.inlier]
+    theta = sightings.bearing_deg[start.inlier]
+    prior_scale = p.sigma_deg / p.bias_prior_deg
+
+    def residuals(v):
+        r = wrap_deg(theta - bearings_deg(v[:2], z) - v[2])
+        return np.append(r, prior_scale * v[2])
+
+    x0 = np.array([start.xy[0], start.xy[1], start.bias_deg])
+    solution = least_squares(
+        residuals,
+        x0,
+        jac=lambda v: jacobian(v[:2], z, p),
+        loss="cauchy",
+        f_scale=p.sigma_deg,
+        x_scale="jac",
+    )
+    return solution.x[:2], float(solution.x[2])
+
+
+def jacobian(xy, landmark_xy, p: RobustParams) -> np.ndarray:
+    """(N + 1, 3) Jacobian of the refinement residuals (deg) over (x m, y m, b deg)."""
+    jac = np.zeros((len(landmark_xy) + 1, 3))
+    jac[:-1, :2] = -np.degrees(bearing_gradient_rad(xy, landmark_xy))
+    jac[:-1, 2] = -1.0
+    jac[-1, 2] = p.sigma_deg / p.bias_prior_deg
+    return jac
+
+
+class RobustLocator(Stage):
+    kind = "locate"
+    name = "robust"
+    version = 1
+    description = "position + one common compass bias: grid MSAC hypotheses, robust refinement"
+    uses = ("site",)
+    default_conf = {
+        "sigma_deg": 4.0,  # per-observation bearing noise (compass noise + key-frame timing)
+        "bias_prior_deg": 10.0,  # std of the common bias of an indoor phone compass
+        "inlier_threshold_deg": 12.0,  # T, about 3 sigma: beyond it a bearing is an outlier
+        "min_inliers": 2,
+        "visibility_dilation_cells": 1,  # line-of-sight veto looks this many cells around
+    }
+
+    def run(self, ctx, upstream) -> Artifact:
+        return Artifact(data=self.locate(ctx.site, ctx.build, observations_of(upstream)))
+
+    def locate(self, site, build, observations: list[dict]) -> dict:
+        p = RobustParams.from_conf(self.conf)
+        sightings = usable_sightings(observations, build)
+        too_few = too_few_landmarks(self.name, sightings, max(2, p.min_inliers))
+        if too_few is not None:
+            return too_few
+        if not len(build.grid_xy):
+            return failure(self.name, "the site build has no accessible grid cell", sightings)
+        visible = dilated_visibility(build, sightings.index, p.dilation_cells)
+        best = grid_hypothesis(np.asarray(build.grid_xy, float), visible, sightings, p)
+        if best.inlier.sum() < p.min_inliers:
+            return self._too_few_inliers(best, sightings, p)
+        xy, bias, inlier = self._refine_on_floor(site, build, best, visible, sightings, p)
+        return self._result(xy, bias, inlier, sightings, build, p)
+
+    def _refine_on_floor(self, site, build, best, visible, sightings, p):
+        """Steps 2-3: refine, re-check the inliers, keep the estimate on the floor.
+
+        Returns (xy, bias, inliers the estimate was fitted to).
+        """
+        hypothesis = best
+        for _ in range(REFINE_ROUNDS):
+            xy, bias = refine(hypothesis, sightings, p)
+            if not site.geometry.is_accessible(xy):
+                snapped, _ = snap_to_accessible(site, xy)
+                if np.hypot(*(snapped - xy)) > build.grid_step_m:
+                    log.info("locate=robust: refinement left the floor; keeping %s", hypothesis.xy)
+                    return hypothesis.xy, hypothesis.bias_deg, hypothesis.inlier
+                xy = snapped
+            cell = int(np.argmin(np.sum((build.grid_xy - xy) ** 2, axis=1)))
+            residual = wrap_deg(sightings.bearing_deg - bearings_deg(xy, sightings.xy) - bias)
+            inlier = visible[cell] & (residual**2 <= p.threshold_deg**2)
+            fitted = hypothesis.inlier
+            if np.array_equal(inlier, fitted) or inlier.sum() < p.min_inliers:
+                break
+            hypothesis = Hypothesis(cell, xy, bias, inlier, float("nan"))
+        return xy, bias, fitted
+
+    def _too_few_inliers(self, best, sightings, p) -> dict:
+        return failure(
+            self.name,
+            f"fewer than {p.min_inliers} consistent landmarks (got {int(best.inlier.sum())} of "
+            f"{len(sightings)}; the others disagree or cannot be seen from anywhere that fits)",
+            sightings,
+        )
+
+    def _result(self, xy, bias, inlier, sightings, build, p) -> dict:
+        covariance = None
+        jac = jacobian(xy, sightings.xy[inlier], p)
+        information = jac.T @ jac
+        if np.linalg.cond(information) < 1e12:
+            covariance = p.sigma_deg**2 * np.linalg.inv(information)[:2, :2]
+        error = wrap_deg(sightings.bearing_deg - bearings_deg(xy, sightings.xy))
+        used = sightings.subset(inlier)
+        pairs = pair_indices(len(used))
+        covisible = np.asarray(build.covisible, bool)[np.ix_(used.index, used.index)]
+        points, valid = pairwise_intersections(used.xy, used.bearing_deg - bias, pairs)
+        _, weights = weighted_centre(points, valid, pair_weights(used.xy, covisible, pairs))
+        return location_result(
+            self.name,
+            sightings,
+            xy,
+            covariance,
+            wrap_deg(error - bias),
+            inlier,
+            crb_or_none(xy, used, p.sigma_deg, p.bias_prior_deg),
+            intersection_records(used.ids, pairs, points, valid, weights),
+            compass_bias_deg=bias,
+            compass_errors_deg=error,
+        )
+
+
+@hookimpl
+def sweeploc_register_stages(register):
+    register(RobustLocator)

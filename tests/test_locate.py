@@ -1,0 +1,416 @@
+"""Locate stages and their shared bearing geometry (paper section 6)."""
+
+import json
+import logging
+import math
+
+import numpy as np
+import pytest
+from conftest import TINY_SITE, write_site
+
+from sweeploc_cli.site import load_site
+from sweeploc_cli.site_build import SiteBuild
+from sweeploc_cli.stages import Artifact
+from sweeploc_cli.triangulation import (
+    bearing_gradient_rad,
+    bearings_deg,
+    compass_error_objective,
+    crb_radius_m,
+    line_coefficients,
+    merge_repeated,
+    pair_indices,
+    pair_weights,
+    pairwise_intersections,
+    wrap_deg,
+)
+from sweeploc_plugins.locate_de import DifferentialEvolutionLocator
+from sweeploc_plugins.locate_ga import GeneticLocator
+from sweeploc_plugins.locate_mean import MeanIntersectionLocator
+from sweeploc_plugins.locate_robust import RobustLocator
+
+LOCATORS = (MeanIntersectionLocator, GeneticLocator, DifferentialEvolutionLocator, RobustLocator)
+SLUGS = ("starbucks", "ikea", "kfc", "burgerking", "mcdonalds", "nike", "adidas", "apple")
+# Eight boards on the walls of an open 20 x 20 m hall, two per wall, facing inwards.
+SQUARE_BOARDS = (
+    ((6, 0), 0),
+    ((15, 0), 0),
+    ((20, 5), 270),
+    ((20, 13), 270),
+    ((14, 20), 180),
+    ((4, 20), 180),
+    ((0, 16), 90),
+    ((0, 8), 90),
+)
+
+
+def make_build(site, step_m=0.5) -> SiteBuild:
+    """A SiteBuild by hand: accessible grid, per-cell visibility, co-visibility."""
+    geometry = site.geometry
+    minx, miny, maxx, maxy = site.accessible_area.bounds
+    gx, gy = np.meshgrid(
+        np.arange(minx + step_m / 2, maxx, step_m), np.arange(miny + step_m / 2, maxy, step_m)
+    )
+    grid = np.stack([gx.ravel(), gy.ravel()], axis=1)
+    grid = grid[geometry.is_accessible(grid)]
+    k = len(site.landmarks)
+    visible = np.zeros((len(grid), k), bool)
+    for c, xy in enumerate(grid):
+        visible[c, geometry.visible_landmarks(xy)] = True
+    covisible = (visible.T.astype(int) @ visible.astype(int)) > 0
+    return SiteBuild(
+        site=site,
+        site_hash="test",
+        landmark_ids=[lm.id for lm in site.landmarks],
+        landmark_xy=geometry.landmark_xy.copy(),
+        transition_counts_cw=np.zeros((k, k), np.int64),
+        covisible=covisible,
+        grid_xy=grid,
+        grid_visible=visible,
+        grid_step_m=step_m,
+        sweeps=0,
+    )
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    site = load_site(TINY_SITE)
+    return site, make_build(site)
+
+
+@pytest.fixture(scope="module")
+def square(tmp_path_factory):
+    raw = {
+        "schema": "sweeploc.site",
+        "schema_version": 1,
+        "name": "square",
+        "ceiling_height_m": 4.0,
+        "boundary": [[0, 0], [20, 0], [20, 20], [0, 20]],
+        "obstacles": [],
+        "landmarks": [
+            {
+                "id": f"b{n}",
+                "xy_m": list(xy),
+                "facing_deg": facing,
+                "width_m": 1.5,
+                "height_m": 0.8,
+                "elevation_m": 2.5,
+                "logo": {"source": "simple-icons", "slug": SLUGS[n]},
+            }
+            for n, (xy, facing) in enumerate(SQUARE_BOARDS)
+        ],
+    }
+    site = load_site(write_site(tmp_path_factory.mktemp("square") / "square", raw))
+    return site, make_build(site)
+
+
+def observe(build, truth, ids, bias=0.0, noise=0.0, rng=None, point_at=None):
+    """Observations of `ids` from `truth`; point_at {id: other id} mis-identifies a landmark."""
+    point_at = point_at or {}
+    observations = []
+    for n, landmark in enumerate(ids):
+        target = build.landmark_xy[build.index_of(point_at.get(landmark, landmark))]
+        bearing = bearings_deg(np.asarray(truth, float), target[None])[0] + bias
+        if noise:
+            bearing += rng.normal(0.0, noise)
+        observations.append(
+            {"landmark": landmark, "bearing_deg": float(bearing), "t_s": 0.5 * n, "confidence": 0.9}
+        )
+    return observations
+
+
+def error_m(result, truth) -> float:
+    return float(np.hypot(*(np.asarray(result["xy_m"]) - truth)))
+
+
+# -- geometry -----------------------------------------------------------------------------------
+
+
+def test_wrap_deg_is_half_open():
+    assert wrap_deg([180, -180, 190, 359, 0, -190]).tolist() == [-180, -180, -170, -1, 0, 170]
+
+
+def test_bearings_are_clockwise_from_north():
+    landmarks = np.array([[0, 5], [5, 0], [0, -5], [-5, 0]], float)
+    assert wrap_deg(bearings_deg([0, 0], landmarks)).tolist() == [0, 90, -180, -90]
+    assert bearings_deg(np.zeros((3, 2)), landmarks).shape == (3, 4)
+
+
+def test_bearing_gradient_matches_finite_differences():
+    xy, landmarks, h = np.array([3.0, 2.0]), np.array([[7.0, 9.0], [-2.0, 4.0]]), 1e-6
+    numeric = np.stack(
+        [
+            (bearings_deg(xy + [h, 0], landmarks) - bearings_deg(xy - [h, 0], landmarks)) / 2 / h,
+            (bearings_deg(xy + [0, h], landmarks) - bearings_deg(xy - [0, h], landmarks)) / 2 / h,
+        ],
+        axis=1,
+    )
+    assert np.allclose(np.degrees(bearing_gradient_rad(xy, landmarks)), numeric, atol=1e-5)
+
+
+def test_line_coefficients_pass_through_the_landmark_along_the_bearing():
+    z, theta = np.array([[3.0, 4.0]]), np.array([30.0])
+    a, b, c = line_coefficients(z, theta)
+    assert a[0] * 3 + b[0] * 4 + c[0] == pytest.approx(0)
+    # The direction (-B, A) is the bearing's unit vector (sin, cos).
+    assert (-b[0], a[0]) == pytest.approx((math.sin(math.radians(30)), math.cos(math.radians(30))))
+
+
+def test_intersection_hand_examples():
+    # Landmarks north (0, 10) and east (10, 0) seen from the origin: bearings 0 and 90.
+    xy, valid = pairwise_intersections([[0, 10], [10, 0]], [0.0, 90.0])
+    assert valid.tolist() == [True]
+    assert xy[0] == pytest.approx([0, 0], abs=1e-12)
+    # z1 = (0, 0) at bearing 315 and z2 = (4, 0) at bearing 45 (seen from (2, -2)).
+    # Eq. 21-22: A = cos, B = -sin: A1 = B1 = r, C1 = 0; A2 = r, B2 = -r, C2 = -4r, r = sqrt(2)/2.
+    # Eq. 23: den = A1 B2 - B1 A2 = -1; x = (B1 C2 - C1 B2) / den = (-2) / (-1) = 2;
+    # y = (C1 A2 - A1 C2) / den = 2 / (-1) = -2.
+    xy, valid = pairwise_intersections([[0, 0], [4, 0]], [315.0, 45.0])
+    assert valid.tolist() == [True]
+    assert xy[0] == pytest.approx([2, -2], abs=1e-12)
+
+
+def test_near_parallel_pairs_are_invalid_and_population_axes_broadcast():
+    landmarks = np.array([[0, 10], [10, 0], [5, 10]], float)
+    bearings = np.array([[0.0, 90.0, 0.5], [10.0, 80.0, 40.0]])  # (2 members, 3 landmarks)
+    xy, valid = pairwise_intersections(landmarks, bearings)
+    assert xy.shape == (2, 3, 2) and valid.shape == (2, 3)
+    # Pairs (0, 1), (0, 2), (1, 2): bearings 0 and 0.5 cross at half a degree.
+    assert valid[0].tolist() == [True, False, True]
+    assert valid[1].all() and np.isfinite(xy).all()
+
+
+def test_pair_weights_follow_eq_27():
+    landmarks = np.array([[0, 0], [3, 4], [0, 10]], float)
+    covisible = np.array([[1, 1, 0], [1, 1, 1], [0, 1, 1]], bool)
+    i, j = pair_indices(3)
+    assert list(zip(i.tolist(), j.tolist(), strict=True)) == [(0, 1), (0, 2), (1, 2)]
+    assert pair_weights(landmarks, covisible) == pytest.approx([1 / 25, 0.0, 1 / 45])
+
+
+def test_merge_repeated_uses_a_weighted_circular_mean():
+    ids, group, merged = merge_repeated(
+        ["a", "b", "a", "c", "c"], [359.0, 20.0, 3.0, 10.0, 40.0], [1.0, 1.0, 1.0, 3.0, 1.0]
+    )
+    assert ids == ["a", "b", "c"]
+    assert group.tolist() == [0, 1, 0, 2, 2]
+    assert merged[0] == pytest.approx(1.0, abs=1e-9)
+    assert merged[1] == pytest.approx(20.0)
+    assert 10.0 < merged[2] < 25.0  # pulled towards the confident sighting
+
+
+def test_objective_is_eq_28_and_vectorised():
+    landmarks = np.array([[0, 10], [10, 0], [10, 10], [0, 0]], float)
+    truth = np.array([4.0, 3.0])
+    bearings = bearings_deg(truth, landmarks)
+    weights = np.array([1.0, 0.5, 2.0, 1.0, 0.0, 1.0])
+    rng = np.random.default_rng(0)
+    errors = np.vstack([np.zeros(4), rng.normal(0, 5, (3, 4))])
+    cost, centre = compass_error_objective(errors, landmarks, bearings, weights, 0.01, 1e4)
+    assert cost.shape == (4,) and cost[0] == pytest.approx(0, abs=1e-18)
+    assert centre[0] == pytest.approx(truth)
+    # Member 1 by an explicit loop over pairs.
+    e = errors[1]
+    xy, valid = pairwise_intersections(landmarks, bearings - e)
+    assert valid.all()
+    x_hat = np.sum(weights[:, None] * xy, axis=0) / weights.sum()
+    expected = sum(np.sum((p - x_hat) ** 2) for p in xy) + 0.01 * np.sum(e**2)
+    assert cost[1] == pytest.approx(expected)
+    assert centre[1] == pytest.approx(x_hat)
+
+
+def test_crb_is_positive_finite_and_shrinks_with_more_landmarks():
+    landmarks = np.array([[0, 10], [10, 0], [10, 10], [0, 0]], float)
+    xy = np.array([4.0, 3.0])
+    values = [crb_radius_m(xy, landmarks[:n], 4.0, 10.0) for n in (2, 3, 4)]
+    assert all(0 < v < math.inf for v in values)
+    assert values[0] > values[1] > values[2]
+    # A free bias costs information; one landmark alone does not fix a position.
+    assert crb_radius_m(xy, landmarks, 4.0, 10.0) > crb_radius_m(xy, landmarks, 4.0)
+    assert crb_radius_m(xy, landmarks[:1], 4.0, 10.0) == math.inf
+
+
+# -- robust -------------------------------------------------------------------------------------
+
+
+def test_robust_recovers_position_and_bias_from_exact_bearings(square):
+    site, build = square
+    truth = np.array([7.3, 11.6])
+    ids = ["b0", "b1", "b2", "b3", "b4", "b6"]
+    # Exact bearings: tell the locator its noise is small so the bias prior does not pull.
+    locator = RobustLocator({"sigma_deg": 0.2})
+    result = locator.locate(site, build, observe(build, truth, ids, bias=10.0))
+    assert result["success"] and result["method"] == "robust"
+    assert error_m(result, truth) < 0.05
+    assert result["compass_bias_deg"] == pytest.approx(10.0, abs=0.1)
+    assert all(lm["inlier"] for lm in result["landmarks"])
+    assert all(abs(lm["residual_deg"]) < 0.1 for lm in result["landmarks"])
+    assert 0 < result["crb_m"] < result["uncertainty_m"] * 1.01
+
+
+def test_robust_rejects_a_misidentified_landmark_under_noise(square):
+    site, build = square
+    truth = np.array([12.2, 8.4])
+    ids = ["b0", "b1", "b2", "b3", "b4", "b5", "b7"]
+    rng = np.random.default_rng(3)
+    # The board labelled b4 is really b6: its bearing points at the wrong board.
+    observations = observe(build, truth, ids, 10.0, 2.0, rng, point_at={"b4": "b6"})
+    result = RobustLocator({"sigma_deg": 2.0}).locate(site, build, observations)
+    assert result["success"]
+    assert error_m(result, truth) < 1.0
+    assert result["compass_bias_deg"] == pytest.approx(10.0, abs=4.0)
+    inlier = {lm["id"]: lm["inlier"] for lm in result["landmarks"]}
+    assert inlier.pop("b4") is False
+    assert all(inlier.values())
+    # The plain mean is dragged away by the wrong bearing.
+    mean = MeanIntersectionLocator().locate(site, build, observations)
+    assert error_m(mean, truth) > 2 * error_m(result, truth)
+
+
+def test_robust_with_two_landmarks_stays_sensible(tiny):
+    site, build = tiny
+    truth = np.array([4.5, 2.0])
+    result = RobustLocator().locate(site, build, observe(build, truth, ["north", "east"]))
+    assert result["success"]
+    # Bearings alone leave a circle of positions; the bias prior picks the zero-bias one.
+    assert error_m(result, truth) < 0.3
+    assert abs(result["compass_bias_deg"]) < 1.0
+
+
+def test_robust_fails_without_two_consistent_landmarks(tiny):
+    site, build = tiny
+    observations = observe(build, [3.0, 2.0], ["north", "south"])
+    observations[1]["bearing_deg"] = observations[0]["bearing_deg"] + 1.0  # impossible pair
+    result = RobustLocator().locate(site, build, observations)
+    assert result["success"] is False
+    assert "consistent landmarks" in result["reason"]
+
+
+def test_robust_beats_ga_by_30_percent(square):
+    """A sweep sees the nearest boards in sight; the compass has a bias and noise (as in sim)."""
+    site, build = square
+    rng = np.random.default_rng(20)
+    robust, ga = RobustLocator(), GeneticLocator()
+    errors = {"robust": [], "ga": []}
+    for _ in range(24):
+        truth = rng.uniform(1.0, 19.0, 2)
+        seen = site.geometry.visible_landmarks(truth)
+        nearest = seen[np.argsort(np.hypot(*(build.landmark_xy[seen] - truth).T))][:5]
+        ids = [build.landmark_ids[k] for k in nearest]
+        observations = observe(build, truth, ids, rng.normal(0.0, 8.0), 3.0, rng)
+        errors["robust"].append(error_m(robust.locate(site, build, observations), truth))
+        errors["ga"].append(error_m(ga.locate(site, build, observations), truth))
+    assert np.mean(errors["robust"]) < 0.7 * np.mean(errors["ga"])
+
+
+# -- the paper's locators -----------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "locator", [MeanIntersectionLocator, GeneticLocator, DifferentialEvolutionLocator]
+)
+def test_paper_locators_find_the_truth_from_exact_bearings(tiny, locator):
+    site, build = tiny
+    truth = np.array([3.0, 2.5])
+    result = locator().locate(site, build, observe(build, truth, ["north", "east", "south"]))
+    assert result["success"] and result["method"] == locator.name
+    assert error_m(result, truth) < 0.05
+    assert len(result["intersections"]) == 3
+
+
+@pytest.mark.parametrize("locator", [GeneticLocator, DifferentialEvolutionLocator])
+def test_ga_and_de_are_deterministic_and_correct_the_compass(square, locator):
+    site, build = square
+    truth = np.array([9.0, 6.0])
+    rng = np.random.default_rng(5)
+    observations = observe(build, truth, ["b0", "b1", "b2", "b3", "b5"], 0.0, 4.0, rng)
+    first = locator({"seed": 7}).locate(site, build, observations)
+    second = locator({"seed": 7}).locate(site, build, observations)
+    assert first == second
+    errors = first["compass_errors_deg"]
+    assert set(errors) == {"b0", "b1", "b2", "b3", "b5"}
+    assert max(abs(e) for e in errors.values()) <= 30.0
+    assert first["compass_bias_deg"] == pytest.approx(np.mean(list(errors.values())), abs=1e-3)
+    # The corrected intersections agree better than the raw ones do.
+    raw = MeanIntersectionLocator().locate(site, build, observations)
+    spread = lambda r: np.ptp([i["xy_m"] for i in r["intersections"]], axis=0).max()  # noqa: E731
+    assert spread(first) < spread(raw)
+
+
+@pytest.mark.parametrize(
+    "locator", [MeanIntersectionLocator, GeneticLocator, DifferentialEvolutionLocator]
+)
+def test_estimates_stay_on_the_accessible_floor(tiny, locator):
+    site, build = tiny
+    # Bearings as seen from inside the pillar (6, 5), which nobody can stand in.
+    observations = observe(build, [6.0, 5.0], ["north", "south", "east"])
+    result = locator().locate(site, build, observations)
+    assert result["success"]
+    assert site.geometry.is_accessible(np.array(result["xy_m"]))
+    assert error_m(result, [6.0, 5.0]) < 1.0
+
+
+# -- the contract shared by all locators ---------------------------------------------------------
+
+
+@pytest.mark.parametrize("locator", LOCATORS)
+def test_fewer_than_two_usable_landmarks_is_a_failure_not_an_exception(tiny, locator, caplog):
+    site, build = tiny
+    observations = observe(build, [3.0, 2.0], ["north"])
+    observations.append({"landmark": "nowhere", "bearing_deg": 12.0, "t_s": 2.0, "confidence": 1})
+    with caplog.at_level(logging.WARNING):
+        result = locator().locate(site, build, observations)
+    assert result["success"] is False
+    assert result["reason"] == "fewer than 2 usable landmarks (got 1)"
+    assert result["xy_m"] is None and result["method"] == locator.name
+    assert "nowhere" in caplog.text
+    json.dumps(result, allow_nan=False)
+
+
+@pytest.mark.parametrize("locator", LOCATORS)
+def test_result_contract(tiny, locator):
+    site, build = tiny
+    truth = np.array([2.5, 3.0])
+    observations = observe(build, truth, ["north", "east", "south", "north"], bias=3.0)
+    observations.insert(1, {"landmark": "ghost", "bearing_deg": 50.0, "t_s": 0.1})
+    result = locator().locate(site, build, observations)
+    text = json.dumps(result, allow_nan=False)
+    assert set(json.loads(text)) == {
+        "success", "reason", "xy_m", "uncertainty_m", "covariance_m2", "crb_m",
+        "compass_bias_deg", "compass_errors_deg", "landmarks", "intersections", "method",
+    }  # fmt: skip
+    assert result["success"] and result["reason"] is None
+    assert [lm["id"] for lm in result["landmarks"]] == ["north", "east", "south"]  # merged
+    assert set(result["landmarks"][0]) == {
+        "id", "bearing_deg", "residual_deg", "inlier", "t_s", "confidence",
+    }  # fmt: skip
+    cov = np.array(result["covariance_m2"])
+    assert cov.shape == (2, 2) and np.allclose(cov, cov.T)
+    assert result["uncertainty_m"] == pytest.approx(math.sqrt(np.trace(cov)), abs=1e-3)
+    assert result["crb_m"] > 0
+    for item in result["intersections"]:
+        assert len(item["pair"]) == 2 and len(item["xy_m"]) == 2 and item["weight"] >= 0
+    if locator is MeanIntersectionLocator:
+        assert result["compass_bias_deg"] is None and result["compass_errors_deg"] is None
+
+
+def test_stage_runs_through_context_and_registers_by_hook(tiny):
+    from sweeploc_cli.context import StageContext
+    from sweeploc_plugins import locate_robust
+
+    site, build = tiny
+    upstream = {
+        "filter": Artifact(
+            data={"observations": observe(build, [3, 2], ["north", "east", "south"])}
+        )
+    }
+    artifact = RobustLocator().run(StageContext(site=site, build=build), upstream)
+    assert isinstance(artifact, Artifact) and artifact.data["success"]
+    registered = []
+    locate_robust.sweeploc_register_stages(registered.append)
+    assert registered == [RobustLocator] and RobustLocator.kind == "locate"
+
+
+def test_malformed_observation_is_a_clear_error(tiny):
+    site, build = tiny
+    with pytest.raises(ValueError, match="bearing_deg"):
+        RobustLocator().locate(site, build, [{"landmark": "north", "bearing_deg": "north"}])

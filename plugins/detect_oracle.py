@@ -33,6 +33,13 @@ class OracleDetector(Stage):
     description = "reads truth.json beside a simulated clip (testing only; never a default)"
     uses = ("video",)
     default_allowed = False
+    conf_ranges = {
+        "every_n_frames": ">=1",
+        "confusion": "0..1",
+        "min_visible": "0..1",
+        "min_box_px": ">=0",
+        "box_noise_px": ">=0",
+    }
     default_conf = {
         "truth": None,  # path to truth.json; default: beside the video
         "every_n_frames": 1,  # detection schedule

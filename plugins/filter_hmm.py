@@ -27,6 +27,12 @@ class HmmFilter(Stage):
     version = 1
     description = "Landmark sequence by HMM + Viterbi over the site's simulated sweeps (eq. 8-18)"
     uses = ("site", "prior")
+    conf_ranges = {
+        "smoothing": ">0",
+        "eta_floor": "0..0.999",
+        "repeat_probability": "0..0.999",
+        "repeat_max_gap_deg": ">=0",
+    }
     default_conf = {
         # Pseudo-count added to every simulated transition count (Laplace). With the default
         # 16,000 sweeps a row holds ~3,000 counts (food plaza), so a step the simulation never

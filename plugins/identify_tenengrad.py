@@ -32,6 +32,7 @@ class TenengradIdentifier(Stage):
     version = 2
     description = "sharpness-weighted landmark probabilities, key frame and bearing per sequence"
     uses = ("video", "compass", "camera")
+    conf_ranges = {"compass_smooth_s": ">=0", "min_rois": ">=1"}
     default_conf = {
         "combine": "log",  # or "linear" (eq. 6 on probabilities)
         "compass_smooth_s": 0.2,  # local linear fit of the compass (docs/compass.md measures it)

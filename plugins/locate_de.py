@@ -28,6 +28,15 @@ class DifferentialEvolutionLocator(Stage):
     version = 1
     description = "paper eq. 28 minimised by scipy differential evolution"
     uses = ("site",)
+    conf_ranges = {
+        "alpha_m2_per_deg2": ">=0",
+        "error_bound_deg": ">0",
+        "popsize": ">=1",
+        "maxiter": ">=1",
+        "init_spread_deg": ">=0",
+        "sigma_deg": ">0",
+        "bias_prior_deg": ">0",
+    }
     default_conf = {
         "alpha_m2_per_deg2": 0.01,  # as locate=ga: a 1 deg error ~ 0.1 m of line shift at 5.7 m
         "error_bound_deg": 30.0,

@@ -97,6 +97,20 @@ class GeneticLocator(Stage):
     version = 1
     description = "paper eq. 21-28: per-landmark compass errors by a genetic algorithm"
     uses = ("site",)
+    conf_ranges = {
+        "alpha_m2_per_deg2": ">=0",
+        "error_bound_deg": ">0",
+        "population": ">=4",
+        "generations": ">=1",
+        "patience": ">=1",
+        "tournament": ">=1",
+        "crossover_rate": "0..1",
+        "mutation_scale": ">=0",
+        "elite": ">=0",
+        "init_spread_deg": ">=0",
+        "sigma_deg": ">0",
+        "bias_prior_deg": ">0",
+    }
     default_conf = {
         # J adds m^2 (intersection disagreement) to alpha * deg^2 (corrections). A 1 deg error
         # moves a bearing line by d * pi/180 m at landmark distance d; with d ~ 5.7 m, typical

@@ -40,6 +40,7 @@ class MeanIntersectionLocator(Stage):
     version = 1
     description = "unweighted mean of the pairwise bearing-line intersections (paper: w/o Opt)"
     uses = ("site",)
+    conf_ranges = {"sigma_deg": ">0", "bias_prior_deg": ">0"}
     default_conf = {
         "sigma_deg": 4.0,  # per-bearing noise, for the reported CRB
         "bias_prior_deg": 10.0,  # compass bias std, for the reported CRB

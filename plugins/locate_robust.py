@@ -223,6 +223,13 @@ class RobustLocator(Stage):
     version = 1
     description = "position + one common compass bias: grid MSAC hypotheses, robust refinement"
     uses = ("site",)
+    conf_ranges = {
+        "sigma_deg": ">0",
+        "bias_prior_deg": ">0",
+        "inlier_threshold_deg": ">0",
+        "min_inliers": ">=2",
+        "visibility_dilation_cells": ">=0",
+    }
     default_conf = {
         "sigma_deg": 4.0,  # per-observation bearing noise (compass noise + key-frame timing)
         "bias_prior_deg": 10.0,  # std of the common bias of an indoor phone compass

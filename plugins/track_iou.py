@@ -22,6 +22,12 @@ class IouTracker(Stage):
     version = 2
     description = "links detections by IoU after compass-predicted motion"
     uses = ("compass", "camera")
+    conf_ranges = {
+        "min_iou": "0..1",
+        "max_gap_frames": ">=0",
+        "margin_px": ">=0",
+        "merge_bearing_deg": ">=0",
+    }
     default_conf = {
         "min_iou": 0.2,
         "max_gap_frames": 6,  # a track survives this many frames without a match

@@ -130,6 +130,21 @@ def check_setting(cls: type[Stage], key: str, value) -> None:
         return  # None or a structure: the stage checks it
     if not ok:
         raise InputError(f"{where}: expected {expected}, got {value!r}")
+    allowed = cls.conf_ranges.get(key)
+    if allowed is not None and not in_range(value, allowed):
+        raise InputError(f"{where}: must be {allowed}, got {value!r}")
+
+
+def in_range(value: float, allowed: str) -> bool:
+    """Whether value satisfies a range written as ">0", ">=2" or "0..1" (inclusive)."""
+    if ".." in allowed:
+        low, high = (float(v) for v in allowed.split(".."))
+        return low <= value <= high
+    if allowed.startswith(">="):
+        return value >= float(allowed[2:])
+    if allowed.startswith(">"):
+        return value > float(allowed[1:])
+    raise ValueError(f"bad conf range {allowed!r}")
 
 
 def default_stage(registry: StageRegistry, kind: str) -> str:

@@ -33,7 +33,8 @@ class Stage:
 
     Subclasses set `kind` (one of KINDS), `name` (what `--stage KIND=NAME` selects), `version`
     (bump it when the output changes for the same input), `default_conf`, a one-line
-    `description`, and `uses` (the query inputs it reads, from INPUTS). `run` returns the
+    `description`, `uses` (the query inputs it reads, from INPUTS) and optionally
+    `conf_ranges` (the allowed values of numeric settings). `run` returns the
     artifact; heavy imports belong inside it so listing stages stays instant.
     """
 
@@ -41,6 +42,8 @@ class Stage:
     name: ClassVar[str] = ""
     version: ClassVar[int] = 1
     default_conf: ClassVar[dict[str, Any]] = {}
+    # Allowed values of numeric settings, checked before the stage runs: ">0", ">=2", "0..1".
+    conf_ranges: ClassVar[dict[str, str]] = {}
     description: ClassVar[str] = ""
     uses: ClassVar[tuple[str, ...]] = ()
     # Never picked by default (e.g. the oracle, which reads ground truth).

@@ -12,8 +12,8 @@ from sweeploc_cli.build import build_site
 from sweeploc_cli.hookspecs import hookimpl
 from sweeploc_cli.pipeline import Query, open_context, resolve_selection, run_pipeline
 from sweeploc_cli.plugins import plugin_manager, stage_registry
-from sweeploc_cli.site import load_site
 from sweeploc_cli.sim.clip import SimParams, simulate_clip
+from sweeploc_cli.site import load_site
 from sweeploc_cli.stages import Artifact, Stage
 from sweeploc_cli.workspace import Workspace
 
@@ -79,6 +79,15 @@ def test_stages_lists_every_builtin():
         assert (kind, name) in found
     oracle = next(s for s in json.loads(result.stdout)["stages"] if s["name"] == "oracle")
     assert not oracle["default"]
+
+
+def test_every_conf_range_names_a_numeric_setting():
+    registry = stage_registry()
+    for kind in registry.stages:
+        for name in registry.names(kind):
+            cls = registry.get(kind, name)
+            for key in cls.conf_ranges:
+                assert isinstance(cls.default_conf.get(key), int | float), (cls, key)
 
 
 def test_locate_end_to_end_with_oracle(clip, site_dir):
@@ -240,6 +249,7 @@ def _compass(tmp_path, text):
         ("unknown_stage", "choose from"),
         ("unknown_setting", "has no such setting"),
         ("bad_setting_type", "expected a finite number"),
+        ("setting_out_of_range", "must be 0..1"),
         ("unbuilt_site", "has not been built"),
     ],
 )
@@ -268,6 +278,8 @@ def test_bad_input_gives_one_clear_line(case, expected, clip, site_dir, tmp_path
         extra += ["--set", "filter.no_such_key=1"]
     elif case == "bad_setting_type":
         extra += ["--set", "filter.smoothing=lots"]
+    elif case == "setting_out_of_range":
+        extra += ["--set", "detect.confusion=1.5"]
     elif case == "unbuilt_site":
         site = tmp_path / "fresh"
         shutil.copytree(TINY_SITE, site, ignore=shutil.ignore_patterns("build"))

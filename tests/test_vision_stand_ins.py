@@ -1,0 +1,70 @@
+"""The oracle detector, the IoU tracker and the Tenengrad identifier on their own."""
+
+import cv2
+import numpy as np
+import pytest
+from conftest import TINY_SITE
+
+from sweeploc_cli.site import load_site
+from sweeploc_cli.tracks import merge_fragments
+from sweeploc_plugins.detect_oracle import OracleDetector, _confusion_targets
+from sweeploc_plugins.identify_tenengrad import _eta, tenengrad
+
+
+def test_tenengrad_falls_with_motion_blur():
+    rng = np.random.default_rng(0)
+    patch = (rng.random((60, 80)) * 255).astype(np.uint8)
+    patch = cv2.resize(cv2.resize(patch, (20, 15)), (80, 60), interpolation=cv2.INTER_NEAREST)
+    values = [tenengrad(patch)]
+    for length in (3, 9, 21):  # paper eq. 1: horizontal box filters of growing length
+        values.append(tenengrad(cv2.blur(patch, (length, 1))))
+    assert all(a > b for a, b in zip(values, values[1:], strict=False))
+    assert tenengrad(np.zeros((2, 2), np.uint8)) == 0.0
+
+
+def test_eta_weights_sharp_rois_and_is_not_one_hot():
+    k = 4
+    sharp_right = np.array([0.7, 0.1, 0.1, 0.05, 0.05])  # K landmarks + background
+    blurred_wrong = np.array([0.1, 0.7, 0.1, 0.05, 0.05])
+    probs = np.stack([sharp_right, blurred_wrong])
+    eta = _eta(probs, np.array([900.0, 100.0]), "log")
+    assert eta.shape == (k,) and np.isclose(eta.sum(), 1.0)
+    assert eta.argmax() == 0  # the sharp ROI leads
+    assert eta.max() < 0.95  # raw Tenengrad weights (eq. 6 literally) would make it one-hot
+    linear = _eta(probs, np.array([900.0, 100.0]), "linear")
+    assert linear.argmax() == 0 and np.isclose(linear.sum(), 1.0)
+    equal = _eta(probs, np.array([0.0, 0.0]), "log")  # no texture at all: equal weights
+    assert np.isclose(equal[0], equal[1])
+
+
+@pytest.mark.parametrize("per", ["appearance", "detection"])
+def test_oracle_confusion_rate_is_what_was_asked(per):
+    site = load_site(TINY_SITE)
+    ids = [lm.id for lm in site.landmarks]
+    # 400 appearances of 8 frames each, landmarks cycling
+    rows = [(frame, (frame // 8) % len(ids), [0, 0, 10, 10]) for frame in range(0, 3200)]
+    conf = {"confusion": 0.15, "confusion_per": per}
+    wrong = _confusion_targets(site, ids, rows, conf, np.random.default_rng(1))
+    share = np.mean([w is not None for w in wrong])
+    assert 0.11 < share < 0.19
+    assert all(w != r[1] for w, r in zip(wrong, rows, strict=True) if w is not None)
+    if per == "appearance":  # one decision per appearance: all its frames agree
+        for start in range(0, 3200, 8):
+            assert len({wrong[i] for i in range(start, start + 8)}) == 1
+
+
+def test_oracle_is_never_a_default():
+    assert OracleDetector.default_allowed is False
+
+
+def test_fragments_of_one_board_are_joined_but_different_boards_are_not():
+    sequence = np.array([0, 0, 1, 1, 2, 2])
+    frames = np.array([1, 2, 5, 6, 5, 6])
+    boxes = np.array([[100, 50, 20, 10]] * 6, float)
+    bearings = np.array([40.0, 40.2, 40.5, 40.4, 80.0, 80.1])  # 0 and 1: one board; 2: another
+    merged = merge_fragments(sequence, frames, boxes, bearings, max_bearing_gap_deg=2.0)
+    assert merged[0] == merged[2] and merged[4] != merged[0]
+    overlapping = merge_fragments(
+        np.array([0, 1]), np.array([3, 3]), boxes[:2], np.array([40.0, 40.1]), 2.0
+    )
+    assert overlapping[0] != overlapping[1]  # two boxes in one frame are two boards

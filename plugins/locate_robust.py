@@ -222,7 +222,7 @@ class RobustLocator(Stage):
     name = "robust"
     version = 1
     description = "position + one common compass bias: grid MSAC hypotheses, robust refinement"
-    uses = ("site",)
+    uses = ("site", "prior")
     conf_ranges = {
         "sigma_deg": ">0",
         "bias_prior_deg": ">0",
@@ -239,9 +239,10 @@ class RobustLocator(Stage):
     }
 
     def run(self, ctx, upstream) -> Artifact:
-        return Artifact(data=self.locate(ctx.site, ctx.build, observations_of(upstream)))
+        observations = observations_of(upstream)
+        return Artifact(data=self.locate(ctx.site, ctx.build, observations, ctx.prior))
 
-    def locate(self, site, build, observations: list[dict]) -> dict:
+    def locate(self, site, build, observations: list[dict], prior=None) -> dict:
         p = RobustParams.from_conf(self.conf)
         sightings = usable_sightings(observations, build)
         too_few = too_few_landmarks(self.name, sightings, max(2, p.min_inliers))
@@ -250,6 +251,11 @@ class RobustLocator(Stage):
         if not len(build.grid_xy):
             return failure(self.name, "the site build has no accessible grid cell", sightings)
         visible = dilated_visibility(build, sightings.index, p.dilation_cells)
+        if prior is not None:
+            # Cells outside the prior's disk see nothing, so the estimate comes from inside it
+            # (or, if nothing inside fits two landmarks, the query is not localized).
+            far = np.hypot(*(np.asarray(build.grid_xy, float) - (prior.x, prior.y)).T)
+            visible = visible & (far <= prior.radius_m + build.grid_step_m)[:, None]
         best = grid_hypothesis(np.asarray(build.grid_xy, float), visible, sightings, p)
         if best.inlier.sum() < p.min_inliers:
             return self._too_few_inliers(best, sightings, p)

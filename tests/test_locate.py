@@ -414,3 +414,17 @@ def test_malformed_observation_is_a_clear_error(tiny):
     site, build = tiny
     with pytest.raises(ValueError, match="bearing_deg"):
         RobustLocator().locate(site, build, [{"landmark": "north", "bearing_deg": "north"}])
+
+
+def test_robust_keeps_to_the_prior_disk(square):
+    from sweeploc_cli.context import Prior
+
+    site, build = square
+    truth = np.array([7.3, 11.6])
+    observations = observe(build, truth, ["b0", "b1", "b2", "b3", "b4", "b6"], bias=5.0)
+    near = RobustLocator().locate(site, build, observations, Prior(7.0, 12.0, 3.0))
+    assert near["success"] and error_m(near, truth) < 0.1
+    # A wrong prior: no cell in its disk fits two bearings, so the query is not localized
+    # rather than placed where the bearings say the user is not.
+    far = RobustLocator().locate(site, build, observations, Prior(17.0, 3.0, 1.5))
+    assert not far["success"] and "consistent landmarks" in far["reason"]

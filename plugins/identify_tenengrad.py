@@ -29,7 +29,7 @@ EPS = 1e-6
 class TenengradIdentifier(Stage):
     kind = "identify"
     name = "tenengrad"
-    version = 2
+    version = 3
     description = "sharpness-weighted landmark probabilities, key frame and bearing per sequence"
     uses = ("video", "compass", "camera")
     conf_ranges = {"compass_smooth_s": ">=0", "min_rois": ">=1"}
@@ -65,7 +65,7 @@ class TenengradIdentifier(Stage):
                 continue
             eta = _eta(arrays["probs"][rows], sharpness[rows], self.conf["combine"])
             frame = int(arrays["frame_index"][key])
-            t_s = frame / ctx.video.info.fps
+            t_s = float(ctx.video.frame_time(frame))
             heading = float(
                 ctx.compass.heading_at(np.array([t_s]), smooth_s=self.conf["compass_smooth_s"])[0]
             )
@@ -86,7 +86,7 @@ class TenengradIdentifier(Stage):
                 }
             )
             etas.append(eta)
-        duration = (ctx.video.info.frame_count - 1) / ctx.video.info.fps
+        duration = ctx.video.last_frame_s
         direction = ctx.compass.direction(0.0, duration)
         angles = _sweep_angles(ctx, [o["bearing_deg"] for o in observations], direction)
         # The HMM's transitions are defined by the order of rotation (paper 5.2), so the

@@ -19,7 +19,7 @@ from sweeploc_cli.tracks import merge_fragments, roi_bearings_deg
 class IouTracker(Stage):
     kind = "track"
     name = "iou"
-    version = 2
+    version = 3
     description = "links detections by IoU after compass-predicted motion"
     uses = ("compass", "camera")
     conf_ranges = {
@@ -42,7 +42,6 @@ class IouTracker(Stage):
         boxes = det["box_xywh"].astype(float)
         probs = det["probs"]
         order = np.argsort(frame_index, kind="stable")
-        fps = ctx.video.info.fps if ctx.video is not None else 30.0
         seq = np.full(len(frame_index), -1, np.int32)
         margin = float(self.conf["margin_px"])
         open_tracks: list[dict] = []
@@ -53,7 +52,7 @@ class IouTracker(Stage):
                 t for t in open_tracks if frame - t["frame"] <= self.conf["max_gap_frames"]
             ]
             predicted = np.array(
-                [_predict(t["box"], t["frame"], frame, fps, ctx) for t in open_tracks]
+                [_predict(t["box"], t["frame"], frame, ctx) for t in open_tracks]
             ).reshape(-1, 4)
             cost = 1.0 - _iou(_grow(predicted, margin), _grow(boxes[rows], margin))
             if self.conf["same_class"] and len(open_tracks) and len(rows):
@@ -104,11 +103,11 @@ class IouTracker(Stage):
         )
 
 
-def _predict(box, from_frame, to_frame, fps, ctx) -> np.ndarray:
+def _predict(box, from_frame, to_frame, ctx) -> np.ndarray:
     """The box moved by the camera's rotation between two frames (unchanged without a compass)."""
-    if ctx.compass is None or ctx.camera is None:
+    if ctx.compass is None or ctx.camera is None or ctx.video is None:
         return np.asarray(box, float)
-    h0, h1 = ctx.compass.heading_at(np.array([from_frame, to_frame]) / fps)
+    h0, h1 = ctx.compass.heading_at(ctx.video.frame_time(np.array([from_frame, to_frame])))
     turn = np.radians((h1 - h0 + 180) % 360 - 180)
     f, cx = ctx.camera.focal_px, ctx.camera.cx
     x, y, w, h = box

@@ -186,8 +186,7 @@ def open_context(query: Query, need_video: bool = True) -> StageContext:
     if query.compass is not None:
         compass = read_compass(query.compass, compass_formats(), query.compass_offset_s)
         if video is not None:
-            last_frame_s = (video.info.frame_count - 1) / video.info.fps
-            compass.check_covers(0.0, last_frame_s)
+            compass.check_covers(float(video.frame_time(0)), video.last_frame_s)
     return StageContext(
         site=site,
         build=build,

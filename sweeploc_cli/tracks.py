@@ -13,7 +13,7 @@ import numpy as np
 
 def roi_bearings_deg(ctx, frame_index: np.ndarray, boxes: np.ndarray, smooth_s=None) -> np.ndarray:
     """World bearing (degrees clockwise from north, unwrapped near the heading) of each ROI."""
-    t_s = np.asarray(frame_index, float) / ctx.video.info.fps
+    t_s = ctx.video.frame_time(np.asarray(frame_index))
     kwargs = {} if smooth_s is None else {"smooth_s": smooth_s}
     heading = ctx.compass.heading_at(t_s, **kwargs)
     centre_x = boxes[:, 0] + boxes[:, 2] / 2

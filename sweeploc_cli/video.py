@@ -54,6 +54,39 @@ class VideoSource:
             raise InputError(f"video {self.path} has no frames")
         self.info = VideoInfo(float(fps), count, frame.shape[1], frame.shape[0])
         self._digest: str | None = None
+        self._times: np.ndarray | None = None
+
+    def frame_times(self) -> np.ndarray:
+        """Each frame's presentation time in seconds, from the container.
+
+        Phones often record at a variable frame rate, so index / fps can drift from the
+        compass clock; this reads the real timestamps once (a decode-free `grab` pass).
+        """
+        if self._times is None:
+            capture = cv2.VideoCapture(str(self.path))
+            times = []
+            try:
+                while capture.grab():
+                    times.append(capture.get(cv2.CAP_PROP_POS_MSEC) / 1000.0)
+            finally:
+                capture.release()
+            times = np.asarray(times, float)
+            if len(times) < 2 or not np.all(np.isfinite(times)) or np.any(np.diff(times) <= 0):
+                times = np.arange(max(len(times), self.info.frame_count)) / self.info.fps
+            self._times = times
+        return self._times
+
+    def frame_time(self, index) -> np.ndarray:
+        """Time (s) of frame `index` (scalar or array); past the last frame, extrapolated."""
+        times = self.frame_times()
+        index = np.asarray(index)
+        last = len(times) - 1
+        beyond = times[-1] + (index - last) / self.info.fps
+        return np.where(index <= last, times[np.clip(index, 0, last)], beyond)
+
+    @property
+    def last_frame_s(self) -> float:
+        return float(self.frame_times()[-1])
 
     def frames(
         self, indices: Iterable[int] | None = None
@@ -72,7 +105,7 @@ class VideoSource:
                     ok, frame = capture.read()
                     if not ok:
                         break
-                    yield index, index / self.info.fps, frame
+                    yield index, float(self.frame_time(index)), frame
                 index += 1
         finally:
             capture.release()

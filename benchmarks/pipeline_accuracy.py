@@ -205,7 +205,7 @@ def main(argv=None) -> int:
     print(file=sys.stderr)
     table = summarise(rows)
     timing = time_stages(site_dir, queries[: args.timing_queries], max(args.confusion))
-    (CACHE / "pipeline_accuracy.json").write_text(
+    (CACHE / f"pipeline_accuracy-{dataset.name}.json").write_text(
         json.dumps({"rows": rows, "table": table, "timing_ms": timing}, indent=1)
     )
     print(

@@ -31,7 +31,7 @@ class OracleDetector(Stage):
     name = "oracle"
     version = 2
     description = "reads truth.json beside a simulated clip (testing only; never a default)"
-    uses = ("video",)
+    uses = ("video", "site")  # the site: its landmark order and confusion model
     default_allowed = False
     conf_ranges = {
         "every_n_frames": ">=1",
@@ -39,6 +39,7 @@ class OracleDetector(Stage):
         "min_visible": "0..1",
         "min_box_px": ">=0",
         "box_noise_px": ">=0",
+        "seed": ">=0",
     }
     default_conf = {
         "truth": None,  # path to truth.json; default: beside the video
@@ -54,7 +55,9 @@ class OracleDetector(Stage):
     }
 
     def truth_path(self, ctx) -> Path:
-        if self.conf["truth"]:
+        if self.conf["truth"] is not None:
+            if not isinstance(self.conf["truth"], str) or not self.conf["truth"]:
+                raise InputError("--set detect.truth must be the path of a truth.json")
             return Path(self.conf["truth"])
         if ctx.video_path is None:
             raise InputError("detect=oracle needs the video's truth.json; give --set detect.truth")

@@ -31,8 +31,9 @@ class DifferentialEvolutionLocator(Stage):
     conf_ranges = {
         "alpha_m2_per_deg2": ">=0",
         "error_bound_deg": ">0",
-        "popsize": ">=1",
-        "maxiter": ">=1",
+        "popsize": "1..1000",
+        "maxiter": "1..100000",
+        "seed": ">=0",
         "init_spread_deg": ">=0",
         "sigma_deg": ">0",
         "bias_prior_deg": ">0",

@@ -12,6 +12,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from sweeploc_cli.errors import InputError
 from sweeploc_cli.hookspecs import hookimpl
 from sweeploc_cli.locate_result import (
     CompassErrorProblem,
@@ -100,8 +101,9 @@ class GeneticLocator(Stage):
     conf_ranges = {
         "alpha_m2_per_deg2": ">=0",
         "error_bound_deg": ">0",
-        "population": ">=4",
-        "generations": ">=1",
+        "population": "4..10000",
+        "generations": "1..100000",
+        "seed": ">=0",
         "patience": ">=1",
         "tournament": ">=1",
         "crossover_rate": "0..1",
@@ -141,6 +143,8 @@ class GeneticLocator(Stage):
         if too_few is not None:
             return too_few
         conf = self.conf
+        if int(conf["elite"]) > int(conf["population"]) - 2:
+            raise InputError("locate.elite must be at most locate.population - 2")
         problem = CompassErrorProblem(site, build, sightings, float(conf["alpha_m2_per_deg2"]))
         errors, best_cost, generations = genetic_minimise(
             problem.cost,

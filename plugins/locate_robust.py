@@ -299,6 +299,12 @@ class RobustLocator(Stage):
         information = jac.T @ jac
         if np.linalg.cond(information) < 1e12:
             covariance = p.sigma_deg**2 * np.linalg.inv(information)[:2, :2]
+        crb = crb_or_none(xy, sightings.subset(inlier), p.sigma_deg, p.bias_prior_deg)
+        if covariance is None or crb is None:
+            # e.g. two landmarks in line with the user: any point on that line fits.
+            return failure(
+                self.name, "the landmarks' geometry does not determine the position", sightings
+            )
         error = wrap_deg(sightings.bearing_deg - bearings_deg(xy, sightings.xy))
         used = sightings.subset(inlier)
         pairs = pair_indices(len(used))
@@ -312,7 +318,7 @@ class RobustLocator(Stage):
             covariance,
             wrap_deg(error - bias),
             inlier,
-            crb_or_none(xy, used, p.sigma_deg, p.bias_prior_deg),
+            crb,
             intersection_records(used.ids, pairs, points, valid, weights),
             compass_bias_deg=bias,
             compass_errors_deg=error,

@@ -264,6 +264,7 @@ def build_site(
     build = compute_site_build(site, sweeps, grid_step_m, seed, progress)
     # Compute into a staging folder so an interrupted build never looks complete.
     staging = Path(tempfile.mkdtemp(prefix=".partial-build-", dir=target.parent))
+    os.chmod(staging, 0o755)  # mkdtemp makes it private; a build is shared by its users
     try:
         save_site_build(build, staging, params, time.perf_counter() - started)
         if target.exists():

@@ -9,6 +9,7 @@ from pathlib import Path
 import click
 from rich.table import Table
 
+from .artifacts import ensure_writable_dir
 from .cli_common import (
     PRIOR,
     StageChoice,
@@ -203,12 +204,23 @@ def locate_cmd(
         site, video, compass, compass_offset_s, Prior(*prior) if prior else None, hfov_deg
     )
     ctx = open_context(query)
+    _check_plot_path(plot)
     workspace = Workspace(work or Path(video).with_suffix(".sweeploc"))
+    ensure_writable_dir(workspace.root)
     _check_workspace(workspace, query)
     run = {"query": query.as_dict(), "selection": vars(selection)}
     _run_and_report(
         ctx, selection, workspace, registry, KINDS, set(force), (), as_json, plot, save_run=run
     )
+
+
+def _check_plot_path(plot: Path | None) -> None:
+    """Refuse an unusable --plot path before the run, not after it."""
+    if plot is None:
+        return
+    if plot.is_dir():
+        raise InputError(f"--plot {plot} is a folder; give a file name such as plan.png")
+    ensure_writable_dir(plot.parent)
 
 
 def _check_workspace(workspace, query) -> None:
@@ -301,7 +313,9 @@ def _print_location(ctx, loc: dict) -> None:
             extra += f", compass bias {loc['compass_bias_deg']:+.1f} deg"
         if loc.get("crb_m") is not None:
             extra += f", CRB {loc['crb_m']:.2f} m"
-        stdout.print(f"position ({x:.2f}, {y:.2f}) m +- {loc['uncertainty_m']:.2f} m{extra}")
+        spread = loc.get("uncertainty_m")
+        spread = "" if spread is None else f" +- {spread:.2f} m"
+        stdout.print(f"position ({x:.2f}, {y:.2f}) m{spread}{extra}")
     t = loc["timings_s"]
     stdout.print("time: " + ", ".join(f"{k} {v:.3f} s" for k, v in t.items()))
 
@@ -324,13 +338,20 @@ def run_stage_cmd(kind, run, choices, settings, only, as_json, plot) -> None:
 
     workspace = Workspace(run)
     saved = workspace.read_run()
-    query = Query.from_dict(saved["query"])
-    base = Selection(**saved["selection"])
+    try:
+        query = Query.from_dict(saved["query"])
+        base = Selection(dict(saved["selection"]["names"]), dict(saved["selection"]["confs"]))
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
+        raise InputError(
+            f"{workspace.run_json} is damaged ({type(exc).__name__}: {exc}); run `sweeploc "
+            "locate` again"
+        ) from None
     registry = stage_registry()
     selection = resolve_selection(registry, dict(choices), group_settings(settings), base)
     start = KINDS.index(kind)
     kinds = KINDS if not only else KINDS[: start + 1]
     ctx = open_context(query)
+    _check_plot_path(plot)
     if only and kind != "locate":
         from .pipeline import run_pipeline
 
@@ -379,7 +400,7 @@ def triangulate_cmd(observations, site, choices, settings, prior, as_json, plot)
     from .build import load_site_build
     from .context import Prior, StageContext
     from .observations import read_observations
-    from .pipeline import resolve_selection
+    from .pipeline import check_prior, resolve_selection
     from .plugins import stage_registry
 
     loaded = load_site_or_fail(site)
@@ -389,6 +410,9 @@ def triangulate_cmd(observations, site, choices, settings, prior, as_json, plot)
     kinds = ("filter", "locate")
     selection = resolve_selection(registry, dict(choices), group_settings(settings), kinds=kinds)
     ctx = StageContext(site=loaded, build=build, prior=Prior(*prior) if prior else None)
+    if ctx.prior is not None:
+        check_prior(loaded, ctx.prior)
+    _check_plot_path(plot)
     _run_and_report(
         ctx,
         selection,

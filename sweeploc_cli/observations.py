@@ -23,7 +23,7 @@ HARD_ID_PROBABILITY = 0.95
 
 def read_observations(path: Path, landmark_ids: list[str]) -> Artifact:
     try:
-        raw = json.loads(Path(path).read_text(encoding="utf-8"))
+        raw = json.loads(Path(path).read_text(encoding="utf-8-sig"))
     except OSError as exc:
         raise InputError(f"cannot read {path}: {exc.strerror or exc}") from None
     except ValueError as exc:
@@ -80,7 +80,8 @@ def _eta(landmark, column: dict[str, int], where: str) -> np.ndarray:
             if lm not in column:
                 raise InputError(f"{where}.landmark.probs: the site has no landmark {lm!r}")
             eta[column[lm]] = _number(p, f"{where}.landmark.probs.{lm}")
-        if (eta < 0).any() or eta.sum() <= 0:
+        if (eta < 0).any() or eta.max() <= 0:
             raise InputError(f"{where}.landmark.probs must be non-negative and not all zero")
+        eta = eta / eta.max()  # first by the largest, so huge values cannot overflow the sum
         return eta / eta.sum()
     raise InputError(f'{where}.landmark must be a landmark id or {{"probs": {{ID: p, ...}}}}')

@@ -87,6 +87,10 @@ def resolve_selection(
     """Defaults (or `base`) overridden by --stage choices and --set values, all validated."""
     names = dict(base.names) if base else {}
     confs = {k: dict(v) for k, v in (base.confs if base else {}).items()}
+    for kind, conf in confs.items():  # a saved run.json may be hand-edited
+        if kind in names:
+            for key, value in conf.items():
+                check_setting(registry.get(kind, names[kind]), key, value)
     for kind, name in (choices or {}).items():
         registry.get(kind, name)  # unknown kind or name: a usage error listing the choices
         if kind not in kinds:
@@ -181,12 +185,15 @@ def open_context(query: Query, need_video: bool = True) -> StageContext:
     video = camera = compass = None
     if query.video is not None and need_video:
         video = VideoSource(query.video)
+        video.frame_times()  # a truncated file is refused here, before any stage runs
         hfov = query.hfov_deg or site.camera.hfov_deg
         camera = Intrinsics(video.info.width, video.info.height, hfov)
     if query.compass is not None:
         compass = read_compass(query.compass, compass_formats(), query.compass_offset_s)
         if video is not None:
             compass.check_covers(float(video.frame_time(0)), video.last_frame_s)
+    if query.prior is not None:
+        check_prior(site, query.prior)
     return StageContext(
         site=site,
         build=build,
@@ -196,6 +203,23 @@ def open_context(query: Query, need_video: bool = True) -> StageContext:
         prior=query.prior,
         video_path=Path(query.video) if query.video else None,
     )
+
+
+def check_prior(site, prior: Prior) -> None:
+    """A prior must be finite, have a positive radius and reach the accessible floor."""
+    import math
+
+    import shapely
+
+    values = (prior.x, prior.y, prior.radius_m)
+    if not all(math.isfinite(v) for v in values) or prior.radius_m <= 0:
+        raise InputError(f"--prior {prior.x},{prior.y},{prior.radius_m}: need finite X,Y and R > 0")
+    gap = shapely.distance(site.accessible_area, shapely.Point(prior.x, prior.y))
+    if gap > prior.radius_m:
+        raise InputError(
+            f"--prior {prior.x},{prior.y},{prior.radius_m}: the disk is {gap:.1f} m from the "
+            f"accessible floor of {site.name}"
+        )
 
 
 def input_digests(ctx: StageContext, stage: Stage) -> dict[str, str]:

@@ -162,7 +162,7 @@ def merge_repeated(
     rad = np.radians(bearing)
     s = np.bincount(group, w * np.sin(rad), minlength=u)
     c = np.bincount(group, w * np.cos(rad), minlength=u)
-    return unique, group, wrap_deg(np.degrees(np.arctan2(s, c)))
+    return unique, group, np.mod(np.degrees(np.arctan2(s, c)), 360.0)
 
 
 def crb_position_covariance(

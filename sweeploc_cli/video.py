@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import hashlib
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import cv2
@@ -71,6 +71,14 @@ class VideoSource:
             finally:
                 capture.release()
             times = np.asarray(times, float)
+            header = self.info.frame_count
+            if len(times) < header - max(2, header // 50):
+                raise InputError(
+                    f"video {self.path} is truncated: its header says {header} frames but "
+                    f"only {len(times)} decode"
+                )
+            if 0 < len(times) != header:  # headers are often off by a frame or two
+                self.info = replace(self.info, frame_count=len(times))
             if len(times) < 2 or not np.all(np.isfinite(times)) or np.any(np.diff(times) <= 0):
                 times = np.arange(max(len(times), self.info.frame_count)) / self.info.fps
             self._times = times

@@ -86,6 +86,7 @@ class Workspace:
         final = self.stage_dir(kind, impl, key)
         final.parent.mkdir(parents=True, exist_ok=True)
         staging = Path(tempfile.mkdtemp(prefix=f".partial-{final.name}-", dir=final.parent))
+        os.chmod(staging, 0o755)  # mkdtemp makes it private; results are meant to be shared
         try:
             header = {
                 "schema": f"sweeploc.{kind}",

@@ -4,6 +4,7 @@ import json
 import math
 import shutil
 
+import cv2
 import numpy as np
 import pytest
 from conftest import TINY_SITE, run_cli
@@ -222,12 +223,46 @@ def test_triangulate_runs_filter_and_locate_on_given_bearings(site_dir, tmp_path
     assert result.returncode == 0, result.stderr
     loc = json.loads(result.stdout)
     assert loc["success"] and math.dist(loc["xy_m"], TRUE_XY) < 0.2
+    # two landmarks in line with the user: bearings alone cannot place the user on that line
+    north, south = site.landmarks[0], site.landmarks[2]
+    on_line = [
+        {
+            "landmark": north.id,
+            "bearing_deg": math.degrees(math.atan2(north.xy_m[0] - 5.0, north.xy_m[1] - 5.0)),
+        },
+        {
+            "landmark": south.id,
+            "bearing_deg": math.degrees(math.atan2(south.xy_m[0] - 5.0, south.xy_m[1] - 5.0)),
+        },
+    ]
+    line = tmp_path / "line.json"
+    line.write_text(
+        "\ufeff" + json.dumps({"observations": on_line})
+    )  # with a BOM, as Notepad writes
+    degenerate = run_cli("triangulate", line, "--site", site_dir)
+    assert degenerate.returncode == 1
+    assert "does not determine the position" in one_error_line(degenerate)
     one = tmp_path / "one.json"
     one.write_text(json.dumps({"observations": observations[:1]}))
     failed = run_cli("triangulate", one, "--site", site_dir, "--json")
     assert failed.returncode == 1
     assert json.loads(failed.stdout)["success"] is False
     assert "fewer than 2" in one_error_line(failed)
+
+
+def _truncated_copy(source, target):
+    """The clip re-encoded as MJPEG AVI (readable without its index) and cut in half."""
+    capture = cv2.VideoCapture(str(source))
+    ok, frame = capture.read()
+    size = (frame.shape[1], frame.shape[0])
+    writer = cv2.VideoWriter(str(target), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, size)
+    while ok:
+        writer.write(frame)
+        ok, frame = capture.read()
+    writer.release()
+    data = target.read_bytes()
+    target.write_bytes(data[: len(data) // 2])
+    return target
 
 
 def _compass(tmp_path, text):
@@ -241,16 +276,20 @@ def _compass(tmp_path, text):
     [
         ("missing_video", "does not exist"),
         ("corrupt_video", "cannot be read"),
-        ("empty_compass", "compass"),
+        ("empty_compass", "is empty"),
         ("short_compass", "covers"),
         ("unordered_compass", "order"),
         ("radians_compass", "radians"),
-        ("nan_compass", "row"),
+        ("nan_compass", "not a finite number"),
         ("unknown_stage", "choose from"),
         ("unknown_setting", "has no such setting"),
         ("bad_setting_type", "expected a finite number"),
         ("setting_out_of_range", "must be 0..1"),
         ("unbuilt_site", "has not been built"),
+        ("truncated_video", "truncated"),
+        ("prior_off_the_floor", "from the accessible floor"),
+        ("prior_not_finite", "need finite"),
+        ("work_is_a_file", "cannot write"),
     ],
 )
 def test_bad_input_gives_one_clear_line(case, expected, clip, site_dir, tmp_path):
@@ -283,8 +322,42 @@ def test_bad_input_gives_one_clear_line(case, expected, clip, site_dir, tmp_path
     elif case == "unbuilt_site":
         site = tmp_path / "fresh"
         shutil.copytree(TINY_SITE, site, ignore=shutil.ignore_patterns("build"))
+    elif case == "truncated_video":
+        video = _truncated_copy(clip / "video.mp4", tmp_path / "video.avi")
+        shutil.copy(clip / "truth.json", tmp_path / "truth.json")
+    elif case == "prior_off_the_floor":
+        extra += ["--prior", "100,100,2"]
+    elif case == "prior_not_finite":
+        extra += ["--prior", "nan,5,1"]
     work = tmp_path / "run"
+    if case == "work_is_a_file":
+        work.write_text("a file")
     result = run_cli("locate", video, compass, "--site", site, "--work", work, *extra)
     assert result.returncode == 2, result.stderr
     assert expected in one_error_line(result)
-    assert not work.exists()
+    assert work.is_file() if case == "work_is_a_file" else not work.exists()
+
+
+def test_a_run_folder_used_with_a_reordered_site_recomputes_detect(clip, site_dir, tmp_path):
+    work = tmp_path / "run"
+    assert locate(clip, site_dir, *ORACLE, work=work).returncode == 0
+    other = tmp_path / "reordered"
+    shutil.copytree(site_dir, other, ignore=shutil.ignore_patterns("build"))
+    raw = json.loads((other / "site.json").read_text())
+    raw["landmarks"].reverse()
+    (other / "site.json").write_text(json.dumps(raw))
+    build_site(load_site(other), sweeps=500)
+    result = locate(clip, other, *ORACLE, "--json", work=work)
+    assert result.returncode == 0, result.stderr
+    assert not any(s["cached"] for s in json.loads(result.stdout)["stages"].values())
+
+
+def test_a_damaged_run_json_is_one_clear_line(clip, site_dir, tmp_path):
+    work = tmp_path / "run"
+    assert locate(clip, site_dir, *ORACLE, work=work).returncode == 0
+    run = json.loads((work / "run.json").read_text())
+    del run["selection"]
+    (work / "run.json").write_text(json.dumps(run))
+    result = run_cli("run-stage", "locate", work)
+    assert result.returncode == 2
+    assert "is damaged" in one_error_line(result)

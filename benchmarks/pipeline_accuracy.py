@@ -147,6 +147,7 @@ def summarise(rows: list[dict]) -> list[dict]:
     for (confusion, filter_name, locate_name), rs in sorted(groups.items()):
         errors = np.array([r["error_m"] for r in rs if r["success"]])
         ident = [r["identification"] for r in rs if r["identification"] is not None]
+        ratios = [r["error_m"] / r["crb_m"] for r in rs if r["success"] and r.get("crb_m")]
         table.append(
             {
                 "confusion": confusion,
@@ -158,6 +159,7 @@ def summarise(rows: list[dict]) -> list[dict]:
                 "p90_m": float(np.percentile(errors, 90)) if len(errors) else None,
                 "success": len(errors) / len(rs),
                 "identification": float(np.mean(ident)) if ident else None,
+                "error_over_crb": float(np.mean(ratios)) if ratios else None,
                 "filter_ms": 1000 * float(np.median([r["filter_s"] for r in rs])),
                 "locate_ms": 1000 * float(np.median([r["locate_s"] for r in rs])),
             }
@@ -168,15 +170,16 @@ def summarise(rows: list[dict]) -> list[dict]:
 def markdown(table: list[dict]) -> str:
     lines = [
         "| confusion | filter | locate | mean (m) | median (m) | p90 (m) | success "
-        "| LCS id. acc. | filter (ms) | locate (ms) |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| LCS id. acc. | error / CRB | filter (ms) | locate (ms) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     fmt = lambda v, spec: "n/a" if v is None else format(v, spec)  # noqa: E731
     for r in table:
         lines.append(
             f"| {r['confusion']:g} | {r['filter']} | {r['locate']} | {fmt(r['mean_m'], '.2f')} | "
             f"{fmt(r['median_m'], '.2f')} | {fmt(r['p90_m'], '.2f')} | {r['success']:.0%} | "
-            f"{fmt(r['identification'], '.1%')} | {r['filter_ms']:.1f} | {r['locate_ms']:.1f} |"
+            f"{fmt(r['identification'], '.1%')} | {fmt(r['error_over_crb'], '.2f')} | "
+            f"{r['filter_ms']:.1f} | {r['locate_ms']:.1f} |"
         )
     return "\n".join(lines)
 

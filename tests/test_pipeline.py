@@ -361,3 +361,28 @@ def test_a_damaged_run_json_is_one_clear_line(clip, site_dir, tmp_path):
     result = run_cli("run-stage", "locate", work)
     assert result.returncode == 2
     assert "is damaged" in one_error_line(result)
+
+
+def test_a_sensor_logger_compass_export_localizes_like_the_simple_log(clip, site_dir, tmp_path):
+    rows = (clip / "compass.csv").read_text().splitlines()[1:]
+    start_ns = 1_700_000_000_000_000_000
+    lines = ["time,seconds_elapsed,magneticBearing"]
+    for row in rows:
+        t_s, heading = row.split(",")
+        lines.append(f"{start_ns + int(float(t_s) * 1e9)},{t_s},{heading}")
+    exported = tmp_path / "Compass.csv"
+    exported.write_text("\n".join(lines) + "\n")
+    simple = json.loads(locate(clip, site_dir, *ORACLE, "--json", work=tmp_path / "a").stdout)
+    result = run_cli(
+        "locate",
+        clip / "video.mp4",
+        exported,
+        "--site",
+        site_dir,
+        "--work",
+        tmp_path / "b",
+        *ORACLE,
+        "--json",
+    )
+    assert result.returncode == 0, result.stderr
+    assert json.loads(result.stdout)["xy_m"] == pytest.approx(simple["xy_m"], abs=1e-6)

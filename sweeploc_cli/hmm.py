@@ -221,38 +221,39 @@ def viterbi(log_pi, log_A, log_B) -> tuple[np.ndarray, float]:
 def forward_backward(log_pi, log_A, log_B) -> np.ndarray:
     """(N, K) posterior P(x_n = k | all observations); rows sum to 1.
 
-    Same inputs as `viterbi`. Raises ValueError when every path is impossible.
+    Same inputs as `viterbi`. Raises ValueError when every path is impossible. Runs in
+    probability space with each step rescaled to sum 1 (Rabiner's scaling): a few matrix-vector
+    products instead of K x K log-sum-exps, and no underflow, since each emission row is
+    divided by its largest entry first (a per-observation constant the posterior ignores).
     """
     log_pi, log_A, log_B = _check_model(log_pi, log_A, log_B)
     n, k = log_B.shape
     if n == 0:
         return np.zeros((0, k))
+    top = np.max(log_B, axis=1, keepdims=True)
+    with np.errstate(invalid="ignore"):
+        emission = np.exp(log_B - np.where(np.isfinite(top), top, 0.0))
+    transition = np.exp(log_A)
     alpha = np.empty((n, k))
-    alpha[0] = log_pi + log_B[0]
-    for t in range(1, n):
-        alpha[t] = _logsumexp(alpha[t - 1][:, None] + _step(log_A, t), axis=0) + log_B[t]
-    beta = np.zeros((n, k))
+    alpha[0] = np.exp(log_pi) * emission[0]
+    for t in range(n):
+        if t:
+            alpha[t] = (alpha[t - 1] @ _step(transition, t)) * emission[t]
+        total = alpha[t].sum()
+        if not total > 0:
+            raise ValueError("every landmark path has zero probability under this model")
+        alpha[t] /= total
+    beta = np.ones((n, k))
     for t in range(n - 2, -1, -1):
-        beta[t] = _logsumexp(_step(log_A, t + 1) + (log_B[t + 1] + beta[t + 1])[None, :], axis=1)
-    log_z = _logsumexp(alpha[-1], axis=0)
-    if not np.isfinite(log_z):
-        raise ValueError("every landmark path has zero probability under this model")
-    posterior = np.exp(alpha + beta - log_z)
+        beta[t] = _step(transition, t + 1) @ (emission[t + 1] * beta[t + 1])
+        beta[t] /= beta[t].sum()
+    posterior = alpha * beta
     return posterior / posterior.sum(axis=1, keepdims=True)
 
 
 def _step(log_A: np.ndarray, t: int) -> np.ndarray:
     """The transition log matrix into observation t (t >= 1)."""
     return log_A if log_A.ndim == 2 else log_A[t - 1]
-
-
-def _logsumexp(x: np.ndarray, axis: int) -> np.ndarray:
-    """log(sum(exp(x))) along axis, exact for all -inf slices (gives -inf, no warning)."""
-    top = np.max(x, axis=axis, keepdims=True)
-    safe_top = np.where(np.isfinite(top), top, 0.0)
-    with np.errstate(divide="ignore"):
-        out = np.log(np.sum(np.exp(x - safe_top), axis=axis, keepdims=True)) + safe_top
-    return np.squeeze(out, axis=axis)
 
 
 def _check_model(log_pi, log_A, log_B):

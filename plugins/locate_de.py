@@ -34,6 +34,8 @@ class DifferentialEvolutionLocator(Stage):
         "popsize": "1..1000",
         "maxiter": "1..100000",
         "seed": ">=0",
+        "tol": ">0",
+        "atol_m2": ">=0",
         "init_spread_deg": ">=0",
         "sigma_deg": ">0",
         "bias_prior_deg": ">0",

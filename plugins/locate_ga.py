@@ -105,7 +105,7 @@ class GeneticLocator(Stage):
         "generations": "1..100000",
         "seed": ">=0",
         "patience": ">=1",
-        "tournament": ">=1",
+        "tournament": "1..100",
         "crossover_rate": "0..1",
         "mutation_scale": ">=0",
         "elite": ">=0",

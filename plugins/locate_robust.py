@@ -228,7 +228,7 @@ class RobustLocator(Stage):
         "bias_prior_deg": ">0",
         "inlier_threshold_deg": ">0",
         "min_inliers": ">=2",
-        "visibility_dilation_cells": ">=0",
+        "visibility_dilation_cells": "0..20",
     }
     default_conf = {
         "sigma_deg": 4.0,  # per-observation bearing noise (compass noise + key-frame timing)

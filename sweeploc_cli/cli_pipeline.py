@@ -162,7 +162,7 @@ def build_site_cmd(site, sweeps, grid_step_m, seed, force, as_json) -> None:
 @click.option("--force", "force", multiple=True, help="Rerun this stage kind (repeatable).")
 @click.option(
     "--compass-offset-s",
-    type=float,
+    type=click.FloatRange(-86400, 86400),
     default=0.0,
     show_default=True,
     help="Added to compass times to put them on the video's clock.",
@@ -229,7 +229,13 @@ def _check_workspace(workspace, query) -> None:
 
     if not workspace.run_json.exists():
         return
-    previous = Query.from_dict(workspace.read_run()["query"])
+    try:
+        previous = Query.from_dict(workspace.read_run()["query"])
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
+        raise InputError(
+            f"{workspace.run_json} is damaged ({type(exc).__name__}: {exc}); delete the run "
+            "folder or choose another --work"
+        ) from None
     if previous.video and query.video and Path(previous.video) != Path(query.video).resolve():
         raise InputError(
             f"run folder {workspace.root} belongs to {previous.video}; choose another --work"

@@ -55,13 +55,16 @@ class Query:
     @classmethod
     def from_dict(cls, d: dict) -> Query:
         prior = d.get("prior")
+        hfov = d.get("hfov_deg")
+        if hfov is not None and not 5 <= float(hfov) <= 170:
+            raise ValueError(f"hfov_deg {hfov} is outside 5-170")
         return cls(
             site=Path(d["site"]),
             video=Path(d["video"]) if d.get("video") else None,
             compass=Path(d["compass"]) if d.get("compass") else None,
             compass_offset_s=float(d.get("compass_offset_s") or 0.0),
-            prior=Prior(**prior) if prior else None,
-            hfov_deg=d.get("hfov_deg"),
+            prior=Prior(*(float(prior[k]) for k in ("x", "y", "radius_m"))) if prior else None,
+            hfov_deg=None if hfov is None else float(hfov),
         )
 
 
@@ -88,9 +91,11 @@ def resolve_selection(
     names = dict(base.names) if base else {}
     confs = {k: dict(v) for k, v in (base.confs if base else {}).items()}
     for kind, conf in confs.items():  # a saved run.json may be hand-edited
+        if not isinstance(conf, dict):
+            raise InputError(f"saved settings of {kind} are not an object; rerun `sweeploc locate`")
         if kind in names:
-            for key, value in conf.items():
-                check_setting(registry.get(kind, names[kind]), key, value)
+            cls = registry.get(kind, names[kind])
+            confs[kind] = {key: checked_setting(cls, key, value) for key, value in conf.items()}
     for kind, name in (choices or {}).items():
         registry.get(kind, name)  # unknown kind or name: a usage error listing the choices
         if kind not in kinds:
@@ -107,36 +112,45 @@ def resolve_selection(
         if kind not in kinds:
             raise InputError(f"--set {kind}.*: this command does not run a {kind} stage")
         cls = registry.get(kind, names[kind])
-        for key, value in conf.items():
-            check_setting(cls, key, value)
-        confs.setdefault(kind, {}).update(conf)
+        checked = {key: checked_setting(cls, key, value) for key, value in conf.items()}
+        confs.setdefault(kind, {}).update(checked)
     return Selection(names, confs)
 
 
-def check_setting(cls: type[Stage], key: str, value) -> None:
-    """A --set value must name a known setting and have the type of its default."""
+MAX_SETTING_MAGNITUDE = 1e9  # beyond this a number is a typo, and numpy would overflow on it
+
+
+def checked_setting(cls: type[Stage], key: str, value):
+    """The value of a --set, checked against its setting's default type and declared range.
+
+    Returns it normalised: a whole number for an integer setting, -0.0 as 0.0.
+    """
     where = f"--set {cls.kind}.{key}"
     if key not in cls.default_conf:
         known = ", ".join(sorted(cls.default_conf)) or "none"
         raise InputError(f"{where}: {cls.kind}={cls.name} has no such setting (it has: {known})")
     default = cls.default_conf[key]
     if isinstance(default, bool):
-        ok = isinstance(value, bool)
-        expected = "true or false"
+        ok, expected = isinstance(value, bool), "true or false"
     elif isinstance(default, int | float):
         ok = isinstance(value, int | float) and not isinstance(value, bool)
-        ok = ok and value == value and abs(value) != float("inf")  # finite
-        expected = "a finite number"
+        ok = ok and abs(value) <= MAX_SETTING_MAGNITUDE  # also false for NaN
+        expected = f"a number within +-{MAX_SETTING_MAGNITUDE:g}"
+        if ok and isinstance(default, int):
+            ok, expected = float(value).is_integer(), "a whole number"
+            value = int(value) if ok else value
+        elif ok:
+            value = float(value) + 0.0  # -0.0 would pass ">=0" and then upset numpy
     elif isinstance(default, str):
-        ok = isinstance(value, str)
-        expected = "text"
+        ok, expected = isinstance(value, str), "text"
     else:
-        return  # None or a structure: the stage checks it
+        return value  # None or a structure: the stage checks it
     if not ok:
         raise InputError(f"{where}: expected {expected}, got {value!r}")
     allowed = cls.conf_ranges.get(key)
     if allowed is not None and not in_range(value, allowed):
         raise InputError(f"{where}: must be {allowed}, got {value!r}")
+    return value
 
 
 def in_range(value: float, allowed: str) -> bool:

@@ -13,6 +13,7 @@ import json
 import os
 import shutil
 import tempfile
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -76,8 +77,13 @@ class Workspace:
         arrays = {}
         npz = folder / f"{kind}.npz"
         if npz.is_file():
-            with np.load(npz, allow_pickle=False) as loaded:
-                arrays = {name: loaded[name] for name in loaded.files}
+            try:
+                with np.load(npz, allow_pickle=False) as loaded:
+                    arrays = {name: loaded[name] for name in loaded.files}
+            except (OSError, ValueError, zipfile.BadZipFile) as exc:
+                raise InputError(
+                    f"{npz} is damaged ({exc}); rerun with --force {kind} or delete {folder}"
+                ) from None
         payload = {k: v for k, v in data.items() if k not in ("schema", "schema_version", "stage")}
         return Artifact(payload, arrays)
 
@@ -107,9 +113,15 @@ class Workspace:
                     "files": files,
                 },
             )
-            if final.exists():
-                shutil.rmtree(final)
-            os.replace(staging, final)
+            if self.read_manifest(kind, impl, key) is not None:
+                return  # another run on this folder just wrote the same artifact
+            shutil.rmtree(final, ignore_errors=True)  # an incomplete one
+            try:
+                os.replace(staging, final)
+            except OSError:
+                # Another process renamed its identical artifact into place first.
+                if self.read_manifest(kind, impl, key) is None:
+                    raise
         finally:
             shutil.rmtree(staging, ignore_errors=True)
 
@@ -125,9 +137,12 @@ def _save_npz(path: Path, arrays: dict) -> None:
 
 def _read_json(path: Path) -> dict:
     try:
-        return json.loads(path.read_text(encoding="utf-8"))
+        obj = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError) as exc:
         raise InputError(f"cannot read {path}: {exc}") from None
+    if not isinstance(obj, dict):
+        raise InputError(f"{path} is damaged (not a JSON object); delete it")
+    return obj
 
 
 def _check_schema(obj: dict, schema: str, version: int, path: Path) -> None:

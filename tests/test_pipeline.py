@@ -10,6 +10,7 @@ import pytest
 from conftest import TINY_SITE, run_cli
 
 from sweeploc_cli.build import build_site
+from sweeploc_cli.errors import InputError
 from sweeploc_cli.hookspecs import hookimpl
 from sweeploc_cli.pipeline import Query, open_context, resolve_selection, run_pipeline
 from sweeploc_cli.plugins import plugin_manager, stage_registry
@@ -89,6 +90,48 @@ def test_every_conf_range_names_a_numeric_setting():
             cls = registry.get(kind, name)
             for key in cls.conf_ranges:
                 assert isinstance(cls.default_conf.get(key), int | float), (cls, key)
+
+
+def test_settings_are_normalised_and_bounded():
+    registry = stage_registry()
+    selection = resolve_selection(
+        registry,
+        {"detect": "oracle", "locate": "ga"},
+        {"detect": {"every_n_frames": 2.0, "box_noise_px": -0.0}},
+    )
+    conf = selection.confs["detect"]
+    assert conf["every_n_frames"] == 2 and isinstance(conf["every_n_frames"], int)
+    assert str(conf["box_noise_px"]) == "0.0"
+    for bad in ({"every_n_frames": 1.5}, {"seed": -1}, {"min_box_px": 1e300}):
+        with pytest.raises(InputError):
+            resolve_selection(registry, {"detect": "oracle"}, {"detect": bad})
+    with pytest.raises(InputError, match="1..100"):
+        resolve_selection(
+            registry, {"detect": "oracle", "locate": "ga"}, {"locate": {"tournament": 1000}}
+        )
+
+
+def test_an_artifact_written_twice_keeps_the_first_and_a_damaged_one_is_refused(tmp_path):
+    workspace = Workspace(tmp_path / "run")
+    manifest = {
+        "kind": "filter",
+        "impl": "x",
+        "version": 1,
+        "conf": {},
+        "key": "k" * 64,
+        "upstream": {},
+        "inputs": {},
+        "elapsed_s": 0.1,
+        "created": "now",
+    }
+    workspace.save_artifact("filter", "x", "k" * 64, Artifact({"a": 1}), manifest)
+    workspace.save_artifact("filter", "x", "k" * 64, Artifact({"a": 2}), manifest)  # a racing twin
+    assert workspace.load_artifact("filter", "x", "k" * 64).data == {"a": 1}
+    folder = workspace.stage_dir("filter", "x", "k" * 64)
+    (folder / "filter.json").write_text("[1]")
+    with pytest.raises(InputError, match="damaged"):
+        workspace.load_artifact("filter", "x", "k" * 64)
+    assert not list((tmp_path / "run").rglob(".partial-*"))
 
 
 def test_locate_end_to_end_with_oracle(clip, site_dir):
@@ -283,7 +326,7 @@ def _compass(tmp_path, text):
         ("nan_compass", "not a finite number"),
         ("unknown_stage", "choose from"),
         ("unknown_setting", "has no such setting"),
-        ("bad_setting_type", "expected a finite number"),
+        ("bad_setting_type", "expected a number within"),
         ("setting_out_of_range", "must be 0..1"),
         ("unbuilt_site", "has not been built"),
         ("truncated_video", "truncated"),

@@ -349,7 +349,9 @@ def run_pipeline(
                     "elapsed_s": round(elapsed, 4),
                     "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
                 }
-                workspace.save_artifact(kind, stage.name, key, artifact, manifest)
+                workspace.save_artifact(
+                    kind, stage.name, key, artifact, manifest, replace=kind in force
+                )
             artifacts[kind] = artifact
             records[kind] = StageRecord(kind, stage.name, key, elapsed, False)
             _tell(progress, kind, f"{elapsed:.2f} s")

@@ -87,8 +87,14 @@ class Workspace:
         payload = {k: v for k, v in data.items() if k not in ("schema", "schema_version", "stage")}
         return Artifact(payload, arrays)
 
-    def save_artifact(self, kind: str, impl: str, key: str, artifact: Artifact, manifest: dict):
-        """Write into a staging folder, manifest last, then rename into place."""
+    def save_artifact(
+        self, kind: str, impl: str, key: str, artifact: Artifact, manifest: dict, replace=False
+    ):
+        """Write into a staging folder, manifest last, then rename into place.
+
+        An artifact with this key that appeared meanwhile (another run on the same folder) is
+        kept, unless `replace` (a forced rerun) asks for the new one.
+        """
         final = self.stage_dir(kind, impl, key)
         final.parent.mkdir(parents=True, exist_ok=True)
         staging = Path(tempfile.mkdtemp(prefix=f".partial-{final.name}-", dir=final.parent))
@@ -113,9 +119,9 @@ class Workspace:
                     "files": files,
                 },
             )
-            if self.read_manifest(kind, impl, key) is not None:
+            if not replace and self.read_manifest(kind, impl, key) is not None:
                 return  # another run on this folder just wrote the same artifact
-            shutil.rmtree(final, ignore_errors=True)  # an incomplete one
+            shutil.rmtree(final, ignore_errors=True)  # an incomplete or replaced one
             try:
                 os.replace(staging, final)
             except OSError:

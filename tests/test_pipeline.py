@@ -127,6 +127,8 @@ def test_an_artifact_written_twice_keeps_the_first_and_a_damaged_one_is_refused(
     workspace.save_artifact("filter", "x", "k" * 64, Artifact({"a": 1}), manifest)
     workspace.save_artifact("filter", "x", "k" * 64, Artifact({"a": 2}), manifest)  # a racing twin
     assert workspace.load_artifact("filter", "x", "k" * 64).data == {"a": 1}
+    workspace.save_artifact("filter", "x", "k" * 64, Artifact({"a": 3}), manifest, replace=True)
+    assert workspace.load_artifact("filter", "x", "k" * 64).data == {"a": 3}  # --force
     folder = workspace.stage_dir("filter", "x", "k" * 64)
     (folder / "filter.json").write_text("[1]")
     with pytest.raises(InputError, match="damaged"):

@@ -67,9 +67,9 @@ def observations_of(upstream: dict) -> list[dict]:
     try:
         observations = upstream["filter"].data["observations"]
     except (KeyError, AttributeError, TypeError):
-        raise ValueError("the locate stage needs the filter artifact's 'observations'") from None
+        raise InputError("the locate stage needs the filter artifact's 'observations'") from None
     if not isinstance(observations, list):
-        raise ValueError("filter 'observations' must be a list")
+        raise InputError("filter 'observations' must be a list")
     return observations
 
 
@@ -111,21 +111,21 @@ def usable_sightings(observations: list[dict], build) -> Sightings:
 
 def _parse_observation(obs, n: int) -> tuple[str, float, float, float]:
     if not isinstance(obs, dict):
-        raise ValueError(f"observation {n} must be an object, got {type(obs).__name__}")
+        raise InputError(f"observation {n} must be an object, got {type(obs).__name__}")
     landmark = obs.get("landmark")
     if not isinstance(landmark, str):
-        raise ValueError(f"observation {n}: 'landmark' must be a string id, got {landmark!r}")
+        raise InputError(f"observation {n}: 'landmark' must be a string id, got {landmark!r}")
     values = []
     for key, default in (("bearing_deg", None), ("confidence", 1.0), ("t_s", 0.0)):
         value = obs.get(key, default)
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ValueError(f"observation {n}: {key!r} must be a number, got {value!r}")
+            raise InputError(f"observation {n}: {key!r} must be a number, got {value!r}")
         if not math.isfinite(value):
-            raise ValueError(f"observation {n}: {key!r} must be finite, got {value!r}")
+            raise InputError(f"observation {n}: {key!r} must be finite, got {value!r}")
         values.append(float(value))
     bearing, conf, t = values
     if not 0.0 <= conf <= 1.0:
-        raise ValueError(f"observation {n}: 'confidence' must be within [0, 1], got {conf}")
+        raise InputError(f"observation {n}: 'confidence' must be within [0, 1], got {conf}")
     return landmark, bearing, conf, t
 
 

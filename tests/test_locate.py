@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from conftest import TINY_SITE, write_site
 
+from sweeploc_cli.errors import InputError
 from sweeploc_cli.site import load_site
 from sweeploc_cli.site_build import SiteBuild
 from sweeploc_cli.stages import Artifact
@@ -412,7 +413,7 @@ def test_stage_runs_through_context_and_registers_by_hook(tiny):
 
 def test_malformed_observation_is_a_clear_error(tiny):
     site, build = tiny
-    with pytest.raises(ValueError, match="bearing_deg"):
+    with pytest.raises(InputError, match="bearing_deg"):
         RobustLocator().locate(site, build, [{"landmark": "north", "bearing_deg": "north"}])
 
 

@@ -335,6 +335,7 @@ def _compass(tmp_path, text):
         ("prior_off_the_floor", "from the accessible floor"),
         ("prior_not_finite", "need finite"),
         ("work_is_a_file", "cannot write"),
+        ("plot_is_a_folder", "is a folder"),
     ],
 )
 def test_bad_input_gives_one_clear_line(case, expected, clip, site_dir, tmp_path):
@@ -374,6 +375,8 @@ def test_bad_input_gives_one_clear_line(case, expected, clip, site_dir, tmp_path
         extra += ["--prior", "100,100,2"]
     elif case == "prior_not_finite":
         extra += ["--prior", "nan,5,1"]
+    elif case == "plot_is_a_folder":
+        extra += ["--plot", tmp_path]
     work = tmp_path / "run"
     if case == "work_is_a_file":
         work.write_text("a file")

@@ -13,21 +13,16 @@ import numpy as np
 from sweeploc_cli.hookspecs import hookimpl
 from sweeploc_cli.locate_result import (
     CompassErrorProblem,
-    observations_of,
-    too_few_landmarks,
-    usable_sightings,
+    Locator,
 )
-from sweeploc_cli.stages import Artifact, Stage
 
 log = logging.getLogger(__name__)
 
 
-class DifferentialEvolutionLocator(Stage):
-    kind = "locate"
+class DifferentialEvolutionLocator(Locator):
     name = "de"
     version = 1
     description = "paper eq. 28 minimised by scipy differential evolution"
-    uses = ("site",)
     conf_ranges = {
         "alpha_m2_per_deg2": ">=0",
         "error_bound_deg": ">0",
@@ -54,16 +49,9 @@ class DifferentialEvolutionLocator(Stage):
         "bias_prior_deg": 10.0,  # compass bias std, for the reported CRB
     }
 
-    def run(self, ctx, upstream) -> Artifact:
-        return Artifact(data=self.locate(ctx.site, ctx.build, observations_of(upstream)))
-
-    def locate(self, site, build, observations: list[dict]) -> dict:
+    def solve(self, site, build, sightings, prior) -> dict:
         from scipy.optimize import differential_evolution
 
-        sightings = usable_sightings(observations, build)
-        too_few = too_few_landmarks(self.name, sightings)
-        if too_few is not None:
-            return too_few
         conf = self.conf
         problem = CompassErrorProblem(site, build, sightings, float(conf["alpha_m2_per_deg2"]))
         bound = float(conf["error_bound_deg"])

@@ -16,11 +16,8 @@ from sweeploc_cli.errors import InputError
 from sweeploc_cli.hookspecs import hookimpl
 from sweeploc_cli.locate_result import (
     CompassErrorProblem,
-    observations_of,
-    too_few_landmarks,
-    usable_sightings,
+    Locator,
 )
-from sweeploc_cli.stages import Artifact, Stage
 
 log = logging.getLogger(__name__)
 
@@ -92,12 +89,10 @@ def _tournament(fitness: np.ndarray, n: int, size: int, rng: np.random.Generator
     return entrants[np.arange(n), np.argmin(fitness[entrants], axis=1)]
 
 
-class GeneticLocator(Stage):
-    kind = "locate"
+class GeneticLocator(Locator):
     name = "ga"
     version = 1
     description = "paper eq. 21-28: per-landmark compass errors by a genetic algorithm"
-    uses = ("site",)
     conf_ranges = {
         "alpha_m2_per_deg2": ">=0",
         "error_bound_deg": ">0",
@@ -134,14 +129,7 @@ class GeneticLocator(Stage):
         "bias_prior_deg": 10.0,  # compass bias std, for the reported CRB
     }
 
-    def run(self, ctx, upstream) -> Artifact:
-        return Artifact(data=self.locate(ctx.site, ctx.build, observations_of(upstream)))
-
-    def locate(self, site, build, observations: list[dict]) -> dict:
-        sightings = usable_sightings(observations, build)
-        too_few = too_few_landmarks(self.name, sightings)
-        if too_few is not None:
-            return too_few
+    def solve(self, site, build, sightings, prior) -> dict:
         conf = self.conf
         if int(conf["elite"]) > int(conf["population"]) - 2:
             raise InputError("locate.elite must be at most locate.population - 2")

@@ -12,17 +12,14 @@ import numpy as np
 
 from sweeploc_cli.hookspecs import hookimpl
 from sweeploc_cli.locate_result import (
+    Locator,
     crb_or_none,
     failure,
     intersection_records,
     location_result,
-    observations_of,
     snap_to_accessible,
     spread_covariance,
-    too_few_landmarks,
-    usable_sightings,
 )
-from sweeploc_cli.stages import Artifact, Stage
 from sweeploc_cli.triangulation import (
     bearings_deg,
     crb_position_covariance,
@@ -34,34 +31,25 @@ from sweeploc_cli.triangulation import (
 log = logging.getLogger(__name__)
 
 
-class MeanIntersectionLocator(Stage):
-    kind = "locate"
+class MeanIntersectionLocator(Locator):
     name = "mean"
     version = 1
     description = "unweighted mean of the pairwise bearing-line intersections (paper: w/o Opt)"
-    uses = ("site",)
     conf_ranges = {"sigma_deg": ">0", "bias_prior_deg": ">0"}
     default_conf = {
         "sigma_deg": 4.0,  # per-bearing noise, for the reported CRB
         "bias_prior_deg": 10.0,  # compass bias std, for the reported CRB
     }
 
-    def run(self, ctx, upstream) -> Artifact:
-        return Artifact(data=self.locate(ctx.site, ctx.build, observations_of(upstream)))
-
-    def locate(self, site, build, observations: list[dict]) -> dict:
-        sightings = usable_sightings(observations, build)
-        too_few = too_few_landmarks(self.name, sightings)
-        if too_few is not None:
-            return too_few
+    def solve(self, site, build, sightings, prior) -> dict:
         pairs = pair_indices(len(sightings))
         xy, valid = pairwise_intersections(sightings.xy, sightings.bearing_deg, pairs)
         if not valid.any():
             return failure(self.name, "no two bearing lines intersect", sightings)
         estimate, _ = snap_to_accessible(site, xy[valid].mean(axis=0))
-        sigma, prior = float(self.conf["sigma_deg"]), float(self.conf["bias_prior_deg"])
+        sigma, bias_prior = float(self.conf["sigma_deg"]), float(self.conf["bias_prior_deg"])
         covariance = spread_covariance(xy[valid], np.ones(int(valid.sum())), estimate)
-        crb_cov = crb_position_covariance(estimate, sightings.xy, sigma, prior)
+        crb_cov = crb_position_covariance(estimate, sightings.xy, sigma, bias_prior)
         if crb_cov is not None:
             covariance = covariance + crb_cov
         residual = wrap_deg(sightings.bearing_deg - bearings_deg(estimate, sightings.xy))
@@ -72,7 +60,7 @@ class MeanIntersectionLocator(Stage):
             covariance,
             residual,
             np.ones(len(sightings), bool),
-            crb_or_none(estimate, sightings, sigma, prior),
+            crb_or_none(estimate, sightings, sigma, bias_prior),
             intersection_records(sightings.ids, pairs, xy, valid, valid.astype(float)),
         )
 

@@ -30,17 +30,14 @@ import numpy as np
 
 from sweeploc_cli.hookspecs import hookimpl
 from sweeploc_cli.locate_result import (
+    Locator,
     Sightings,
     crb_or_none,
     failure,
     intersection_records,
     location_result,
-    observations_of,
     snap_to_accessible,
-    too_few_landmarks,
-    usable_sightings,
 )
-from sweeploc_cli.stages import Artifact, Stage
 from sweeploc_cli.triangulation import (
     bearing_gradient_rad,
     bearings_deg,
@@ -217,8 +214,7 @@ def jacobian(xy, landmark_xy, p: RobustParams) -> np.ndarray:
     return jac
 
 
-class RobustLocator(Stage):
-    kind = "locate"
+class RobustLocator(Locator):
     name = "robust"
     version = 1
     description = "position + one common compass bias: grid MSAC hypotheses, robust refinement"
@@ -238,16 +234,11 @@ class RobustLocator(Stage):
         "visibility_dilation_cells": 1,  # line-of-sight veto looks this many cells around
     }
 
-    def run(self, ctx, upstream) -> Artifact:
-        observations = observations_of(upstream)
-        return Artifact(data=self.locate(ctx.site, ctx.build, observations, ctx.prior))
+    def landmarks_needed(self) -> int:
+        return max(2, RobustParams.from_conf(self.conf).min_inliers)
 
-    def locate(self, site, build, observations: list[dict], prior=None) -> dict:
+    def solve(self, site, build, sightings, prior) -> dict:
         p = RobustParams.from_conf(self.conf)
-        sightings = usable_sightings(observations, build)
-        too_few = too_few_landmarks(self.name, sightings, max(2, p.min_inliers))
-        if too_few is not None:
-            return too_few
         if not len(build.grid_xy):
             return failure(self.name, "the site build has no accessible grid cell", sightings)
         visible = dilated_visibility(build, sightings.index, p.dilation_cells)

@@ -17,6 +17,7 @@ import shapely
 from shapely.ops import nearest_points
 
 from .errors import InputError
+from .stages import Artifact, Stage
 from .triangulation import (
     bearings_deg,
     compass_error_objective,
@@ -60,6 +61,31 @@ class Sightings:
             self.confidence[keep],
             self.t_s[keep],
         )
+
+
+class Locator(Stage):
+    """Base of the locate stages: reads the filter's observations, merges repeated sightings,
+    fails cleanly with too few landmarks, and hands the rest to `solve`."""
+
+    kind = "locate"
+    uses = ("site",)
+
+    def run(self, ctx, upstream) -> Artifact:
+        return Artifact(data=self.locate(ctx.site, ctx.build, observations_of(upstream), ctx.prior))
+
+    def locate(self, site, build, observations: list[dict], prior=None) -> dict:
+        """location.json's dict; callable without a context (tests, notebooks)."""
+        sightings = usable_sightings(observations, build)
+        too_few = too_few_landmarks(self.name, sightings, self.landmarks_needed())
+        if too_few is not None:
+            return too_few
+        return self.solve(site, build, sightings, prior)
+
+    def landmarks_needed(self) -> int:
+        return 2
+
+    def solve(self, site, build, sightings: Sightings, prior) -> dict:
+        raise NotImplementedError
 
 
 def observations_of(upstream: dict) -> list[dict]:
@@ -191,22 +217,28 @@ def site_extent_m(site) -> float:
 # -- location.json ---------------------------------------------------------------------------
 
 
+def _landmark_records(sightings: Sightings, residuals: list, inlier) -> list[dict]:
+    """location.json's `landmarks`: one record per landmark used (or seen, on failure)."""
+    return [
+        {
+            "id": sightings.ids[n],
+            "bearing_deg": _num(sightings.bearing_deg[n]),
+            "residual_deg": residuals[n],
+            "inlier": bool(inlier[n]),
+            "t_s": _num(sightings.t_s[n]),
+            "confidence": _num(sightings.confidence[n]),
+        }
+        for n in range(len(sightings))
+    ]
+
+
 def failure(method: str, reason: str, sightings: Sightings | None = None) -> dict:
     """A failed localization: success False with a reason; the landmarks that were seen."""
     log.info("locate=%s failed: %s", method, reason)
     landmarks = []
     if sightings is not None:
-        landmarks = [
-            {
-                "id": sightings.ids[n],
-                "bearing_deg": _num(sightings.bearing_deg[n]),
-                "residual_deg": None,
-                "inlier": False,
-                "t_s": _num(sightings.t_s[n]),
-                "confidence": _num(sightings.confidence[n]),
-            }
-            for n in range(len(sightings))
-        ]
+        n = len(sightings)
+        landmarks = _landmark_records(sightings, [None] * n, np.zeros(n, bool))
     return {
         "success": False,
         "reason": reason,
@@ -256,17 +288,7 @@ def location_result(
         errors = {
             landmark: _num(e) for landmark, e in zip(sightings.ids, compass_errors_deg, strict=True)
         }
-    landmarks = [
-        {
-            "id": sightings.ids[n],
-            "bearing_deg": _num(sightings.bearing_deg[n]),
-            "residual_deg": _num(residual_deg[n]),
-            "inlier": bool(inlier[n]),
-            "t_s": _num(sightings.t_s[n]),
-            "confidence": _num(sightings.confidence[n]),
-        }
-        for n in range(len(sightings))
-    ]
+    landmarks = _landmark_records(sightings, [_num(r) for r in residual_deg], inlier)
     return {
         "success": True,
         "reason": None,

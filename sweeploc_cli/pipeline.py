@@ -317,7 +317,8 @@ def run_pipeline(
     records: dict[str, StageRecord] = {}
     for kind in kinds:
         stage = selection.stage(registry, kind)
-        key = content_key(stage, dict(keys), input_digests(ctx, stage))
+        digests = input_digests(ctx, stage)  # hashes files: once per stage
+        key = content_key(stage, dict(keys), digests)
         manifest = None
         if workspace is not None and kind not in force:
             manifest = workspace.read_manifest(kind, stage.name, key)
@@ -345,7 +346,7 @@ def run_pipeline(
                     "conf": stage.conf,
                     "key": key,
                     "upstream": dict(keys),
-                    "inputs": input_digests(ctx, stage),
+                    "inputs": digests,
                     "elapsed_s": round(elapsed, 4),
                     "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
                 }

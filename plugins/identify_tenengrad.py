@@ -10,6 +10,11 @@ hundreds to thousands, so eq. 6 with raw weights makes every softmax in eq. 5 on
 weights summing to one, `combine="log"` (the default) takes eta = softmax(sum_i w_i log p_i),
 a sharpness-weighted geometric mean of the ROI distributions: as confident as one ROI, led
 by the sharp ones. `combine="linear"` is eq. 6 on probabilities (a weighted mean), renormalised.
+
+When the ROIs come from a tracker (their probabilities copied from the detection that started
+the sequence), each sequence's ROIs are re-scored with the detector's `classify` (paper 4.3:
+tracked ROIs are scored without running detection), up to `classify_max_rois` of them spread
+evenly over the sequence, in the same single pass over the frames as the sharpness.
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ import numpy as np
 from sweeploc_cli.errors import InputError
 from sweeploc_cli.hookspecs import hookimpl
 from sweeploc_cli.stages import Artifact, Stage
+from sweeploc_cli.vision.detect_stage import detector_for
 
 EPS = 1e-6
 
@@ -29,15 +35,17 @@ EPS = 1e-6
 class TenengradIdentifier(Stage):
     kind = "identify"
     name = "tenengrad"
-    version = 3
+    version = 4
     description = "sharpness-weighted landmark probabilities, key frame and bearing per sequence"
     uses = ("video", "compass", "camera")
-    conf_ranges = {"compass_smooth_s": ">=0", "min_rois": ">=1"}
+    conf_ranges = {"compass_smooth_s": ">=0", "min_rois": ">=1", "classify_max_rois": ">=1"}
     default_conf = {
         "combine": "log",  # or "linear" (eq. 6 on probabilities)
         "compass_smooth_s": 0.2,  # local linear fit of the compass (docs/compass.md measures it)
         "min_rois": 2,  # shorter sequences are too weak to identify
         "drop_border_keyframes": True,  # a box cut by the image edge has a biased centre
+        "rescore": True,  # score tracked ROIs with the detector's classify (when it has one)
+        "classify_max_rois": 12,  # per sequence, spread evenly: more adds time, little evidence
     }
 
     def run(self, ctx, upstream) -> Artifact:
@@ -48,7 +56,15 @@ class TenengradIdentifier(Stage):
         track = upstream["track"]
         ids = track.data["landmarks"]
         arrays = track.arrays
-        sharpness = _tenengrad_all(ctx, arrays["frame_index"], arrays["box_xywh"])
+        detector = None
+        if self.conf["rescore"] and track.data.get("roi_probs") == "start_detection":
+            detector = detector_for(ctx, upstream["detect"])
+        chosen = (
+            _rows_to_classify(arrays, ctx.camera.width, int(self.conf["classify_max_rois"]))
+            if detector is not None
+            else np.zeros(0, int)
+        )
+        sharpness, probs = _read_rois(ctx, arrays, detector, chosen)
         width = ctx.camera.width
         observations, etas = [], []
         for seq in np.unique(arrays["sequence"]):
@@ -63,7 +79,8 @@ class TenengradIdentifier(Stage):
             kx, ky, kw, kh = arrays["box_xywh"][key].astype(float)
             if self.conf["drop_border_keyframes"] and (kx <= 1 or kx + kw >= width - 1):
                 continue
-            eta = _eta(arrays["probs"][rows], sharpness[rows], self.conf["combine"])
+            scored = rows if detector is None else np.intersect1d(rows, chosen)
+            eta = _eta(probs[scored], sharpness[scored], self.conf["combine"])
             frame = int(arrays["frame_index"][key])
             t_s = float(ctx.video.frame_time(frame))
             heading = float(
@@ -101,6 +118,7 @@ class TenengradIdentifier(Stage):
                 "landmarks": ids,
                 "direction": direction,
                 "combine": self.conf["combine"],
+                "rescored_rois": int(len(chosen)),
                 "observations": observations,
             },
             arrays={"eta": eta_array, "sharpness": sharpness.astype(np.float32)},
@@ -128,9 +146,29 @@ def tenengrad(gray: np.ndarray) -> float:
     return float(np.mean(gx * gx + gy * gy))
 
 
-def _tenengrad_all(ctx, frame_index: np.ndarray, boxes: np.ndarray) -> np.ndarray:
-    """Sharpness of every ROI, reading each needed frame once, in order."""
-    result = np.zeros(len(frame_index))
+def _rows_to_classify(arrays, width: int, max_rois: int) -> np.ndarray:
+    """Up to max_rois rows per sequence, spread evenly, preferring boxes inside the frame."""
+    boxes = arrays["box_xywh"]
+    inside = (boxes[:, 0] > 1) & (boxes[:, 0] + boxes[:, 2] < width - 1)
+    chosen = []
+    for seq in np.unique(arrays["sequence"]):
+        rows = np.flatnonzero(arrays["sequence"] == seq)
+        rows = rows[inside[rows]] if inside[rows].any() else rows
+        picks = np.unique(np.linspace(0, len(rows) - 1, min(max_rois, len(rows))).round())
+        chosen.extend(rows[picks.astype(int)])
+    return np.array(sorted(chosen), int)
+
+
+def _read_rois(ctx, arrays, detector, chosen) -> tuple[np.ndarray, np.ndarray]:
+    """(sharpness of every ROI, probs of every ROI), reading each needed frame once, in order.
+
+    Without a detector the probabilities are the track's; with one, the chosen rows are
+    re-scored by its classify (the other rows keep the track's).
+    """
+    frame_index, boxes = arrays["frame_index"], arrays["box_xywh"]
+    sharpness = np.zeros(len(frame_index))
+    probs = np.array(arrays["probs"], np.float32)
+    rescore = set(int(r) for r in chosen)
     by_frame: dict[int, list[int]] = {}
     for row, frame in enumerate(frame_index):
         by_frame.setdefault(int(frame), []).append(row)
@@ -142,8 +180,11 @@ def _tenengrad_all(ctx, frame_index: np.ndarray, boxes: np.ndarray) -> np.ndarra
             x0, y0 = max(0, int(round(x))), max(0, int(round(y)))
             x1, y1 = min(w, int(round(x + bw))), min(h, int(round(y + bh)))
             if x1 > x0 and y1 > y0:
-                result[row] = tenengrad(gray[y0:y1, x0:x1])
-    return result
+                sharpness[row] = tenengrad(gray[y0:y1, x0:x1])
+        rows = [r for r in by_frame[index] if r in rescore]
+        if rows:
+            probs[rows] = detector.classify(image, boxes[rows])
+    return sharpness, probs
 
 
 def _eta(probs: np.ndarray, sharpness: np.ndarray, combine: str) -> np.ndarray:

@@ -218,6 +218,8 @@ def load_site_build(site: Site, folders: list[Path] | None = None) -> SiteBuild:
     folder, why = find_site_build(site, folders)
     if folder is None:
         raise InputError(why)
+    from .detector_build import built_detectors
+
     manifest = _read_manifest(folder)
     try:
         with np.load(folder / "transitions.npz", allow_pickle=False) as t:
@@ -240,6 +242,8 @@ def load_site_build(site: Site, folders: list[Path] | None = None) -> SiteBuild:
         grid_step_m=float(manifest["params"]["grid_step_m"]),
         sweeps=int(manifest["params"]["sweeps"]),
         params=dict(manifest["params"]),
+        folder=folder,
+        detectors=built_detectors(folder, manifest["site_hash"]),
     )
 
 
@@ -268,11 +272,61 @@ def build_site(
     try:
         save_site_build(build, staging, params, time.perf_counter() - started)
         if target.exists():
+            _keep_vision_products(target, staging)
             shutil.rmtree(target)
         os.replace(staging, target)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
     return target, False
+
+
+def _keep_vision_products(old: Path, new: Path) -> None:
+    """Carry the survey and detectors over: they are keyed by their own content hashes."""
+    for item in [old / "detectors", *old.glob("survey-*")]:
+        if item.is_dir():
+            os.replace(item, new / item.name)
+
+
+def build_vision(
+    site: Site,
+    folder: Path,
+    detectors: list[str],
+    survey_per_landmark: int,
+    seed: int = DEFAULT_SEED,
+    force: bool = False,
+    progress=None,
+    survey_progress=None,
+) -> list[dict]:
+    """Render the survey if the site has none, then train or index each detector (cached).
+
+    progress: a vision.detector.BuildProgress; survey_progress(k) advances the photo count.
+    Returns one summary per detector.
+    """
+    from .detector_build import build_detector, ensure_survey
+    from .vision.survey_data import SurveyData
+
+    if not detectors:
+        return []
+    site_hash = site_content_hash(site)
+    survey_folder, rendered = ensure_survey(
+        site, site_hash, folder, survey_per_landmark, seed, survey_progress
+    )
+    survey = SurveyData.load(survey_folder, [lm.id for lm in site.landmarks])
+    summaries = []
+    for name in detectors:
+        info, reused = build_detector(site, site_hash, name, survey, folder, seed, force, progress)
+        summaries.append(
+            {
+                "detector": name,
+                "folder": str(info.folder),
+                "reused": reused,
+                "elapsed_s": info.manifest.get("elapsed_s"),
+                "survey": str(survey_folder),
+                "survey_rendered": rendered,
+                "metrics": info.manifest.get("metrics", {}),
+            }
+        )
+    return summaries
 
 
 def _writable_folder(folders: list[Path]) -> Path:

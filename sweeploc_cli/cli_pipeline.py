@@ -121,14 +121,33 @@ def stages_cmd(as_json: bool) -> None:
     show_default=True,
     help="Cell size of the visibility grid.",
 )
+@click.option(
+    "--detector",
+    "detector",
+    type=click.Choice(["all", "cnn", "sift", "none"]),
+    default="all",
+    show_default=True,
+    help="Which landmark detector(s) to train or index.",
+)
+@click.option(
+    "--survey-per-landmark",
+    type=click.IntRange(min=1, max=200),
+    default=15,
+    show_default=True,
+    help="Photos per landmark when the survey is rendered (a site without SITE/survey/).",
+)
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--force", is_flag=True, help="Rebuild even if a current build exists.")
 @click.option("--json", "as_json", is_flag=True)
-def build_site_cmd(site, sweeps, grid_step_m, seed, force, as_json) -> None:
-    """Validate a site and compute its HMM transitions and visibility tables (cached)."""
-    from .build import build_site
+def build_site_cmd(
+    site, sweeps, grid_step_m, detector, survey_per_landmark, seed, force, as_json
+) -> None:
+    """Build a site: HMM transitions, visibility tables, survey and detectors (all cached)."""
+    from .build import build_site, build_vision
+    from .vision.detector import FAMILIES
 
     loaded = load_site_or_fail(site)
+    families = {"all": list(FAMILIES), "none": []}.get(detector, [detector])
     with progress_bar() as bar:
         tasks = {}
 
@@ -138,12 +157,50 @@ def build_site_cmd(site, sweeps, grid_step_m, seed, force, as_json) -> None:
             bar.update(tasks[step], completed=done)
 
         folder, reused = build_site(loaded, None, sweeps, grid_step_m, seed, force, report)
-    summary = {"site": loaded.name, "build": str(folder), "reused": reused, "sweeps": sweeps}
+        survey_task = None
+
+        def survey_advance(k):
+            nonlocal survey_task
+            if survey_task is None:
+                total = survey_per_landmark * len(loaded.landmarks)
+                survey_task = bar.add_task("survey photos", total=total)
+            bar.advance(survey_task, k)
+
+        detectors = build_vision(
+            loaded, folder, families, survey_per_landmark, seed, force,
+            _RichBuildProgress(bar), survey_advance,
+        )  # fmt: skip
+    summary = {
+        "site": loaded.name,
+        "build": str(folder),
+        "reused": reused,
+        "sweeps": sweeps,
+        "detectors": detectors,
+    }
     if as_json:
         emit_json(summary)
-    else:
-        verb = "up to date" if reused else "built"
-        stdout.print(f"site {loaded.name} {verb}: {folder}")
+        return
+    verb = "up to date" if reused else "built"
+    stdout.print(f"site {loaded.name} {verb}: {folder}")
+    for d in detectors:
+        how = "up to date" if d["reused"] else f"built in {d['elapsed_s']:.0f} s"
+        stdout.print(f"detector {d['detector']} {how}: {d['folder']}")
+
+
+class _RichBuildProgress:
+    """vision.detector.BuildProgress on the command's rich progress bar."""
+
+    def __init__(self, bar):
+        self.bar = bar
+
+    def task(self, description: str, total: int):
+        task = self.bar.add_task(description, total=total)
+
+        def advance(n=1, info=""):
+            shown = f"{description} {info}" if info else description
+            self.bar.update(task, advance=n, description=shown)
+
+        return advance
 
 
 # -- locate ----------------------------------------------------------------------------------
@@ -173,6 +230,11 @@ def build_site_cmd(site, sweeps, grid_step_m, seed, force, as_json) -> None:
     type=click.FloatRange(min=5, max=170),
     help="Camera field of view (default the site's camera).",
 )
+@click.option(
+    "--build",
+    is_flag=True,
+    help="Build the site first if its build or the chosen detector is missing or stale.",
+)
 @output_options
 def locate_cmd(
     video,
@@ -185,12 +247,13 @@ def locate_cmd(
     compass_offset_s,
     prior,
     hfov_deg,
+    build,
     as_json,
     plot,
 ) -> None:
     """Localize one sweep: VIDEO plus its COMPASS log on the floor plan of SITE."""
     from .context import Prior
-    from .pipeline import Query, open_context, resolve_selection
+    from .pipeline import Query, check_stage_inputs, open_context, resolve_selection
     from .plugins import stage_registry
     from .stages import KINDS
     from .workspace import Workspace
@@ -199,11 +262,17 @@ def locate_cmd(
         if kind not in KINDS:
             raise InputError(f"--force {kind}: unknown stage kind; choose from {', '.join(KINDS)}")
     registry = stage_registry()
-    selection = resolve_selection(registry, dict(choices), group_settings(settings))
+    resolve_selection(registry, dict(choices), group_settings(settings))  # fail fast
     query = Query(
         site, video, compass, compass_offset_s, Prior(*prior) if prior else None, hfov_deg
     )
+    if build:
+        _build_if_needed(site, choices, registry)
     ctx = open_context(query)
+    selection = resolve_selection(
+        registry, dict(choices), group_settings(settings), build=ctx.build
+    )
+    check_stage_inputs(ctx, selection, registry)
     _check_plot_path(plot)
     workspace = Workspace(work or Path(video).with_suffix(".sweeploc"))
     ensure_writable_dir(workspace.root)
@@ -212,6 +281,35 @@ def locate_cmd(
     _run_and_report(
         ctx, selection, workspace, registry, KINDS, set(force), (), as_json, plot, save_run=run
     )
+
+
+def _build_if_needed(site: Path, choices, registry) -> None:
+    """`locate --build`: what `build-site` would do for the detector the query will use."""
+    from .build import build_site, build_vision, find_site_build
+    from .detector_build import DEFAULT_SURVEY_PER_LANDMARK
+    from .pipeline import PREFERRED
+
+    loaded = load_site_or_fail(site)
+    name = dict(choices).get("detect", PREFERRED["detect"][0])
+    family = getattr(registry.get("detect", name), "family", None)
+    with progress_bar() as bar:
+        tasks = {}
+
+        def report(step, done, total):
+            if step not in tasks:
+                tasks[step] = bar.add_task(step, total=total)
+            bar.update(tasks[step], completed=done)
+
+        folder, _ = find_site_build(loaded)  # a current build is kept, whatever its --sweeps
+        if folder is None:
+            folder, _ = build_site(loaded, progress=report)
+        if family:
+            survey_task = bar.add_task("survey photos (if needed)", total=None)
+            build_vision(
+                loaded, folder, [family], DEFAULT_SURVEY_PER_LANDMARK,
+                progress=_RichBuildProgress(bar),
+                survey_progress=lambda k: bar.advance(survey_task, k),
+            )  # fmt: skip
 
 
 def _check_plot_path(plot: Path | None) -> None:

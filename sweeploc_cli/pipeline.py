@@ -22,6 +22,11 @@ log = logging.getLogger(__name__)
 
 # The preferred implementation per kind, best first; the first one installed is the default.
 # The oracle is never a default: it reads ground truth.
+# Frames larger than this (long side) are shrunk as they are read: the detectors work at
+# about 800x600 (the paper's resolution), and a 4K clip would only cost time and memory.
+WORKING_MAX_SIDE_PX = 1024
+MIN_SWEEP_S = 1.0  # shorter clips cannot turn past two landmarks
+
 PREFERRED = {
     "detect": ("cnn", "sift"),
     "track": ("kcf", "iou"),
@@ -86,6 +91,7 @@ def resolve_selection(
     settings: dict[str, dict] | None = None,
     base: Selection | None = None,
     kinds=KINDS,
+    build=None,
 ) -> Selection:
     """Defaults (or `base`) overridden by --stage choices and --set values, all validated."""
     names = dict(base.names) if base else {}
@@ -105,7 +111,7 @@ def resolve_selection(
         names[kind] = name
     for kind in kinds:
         if kind not in names:
-            names[kind] = default_stage(registry, kind)
+            names[kind] = default_stage(registry, kind, build)
     for kind, conf in (settings or {}).items():
         if kind not in KINDS:
             raise InputError(f"--set {kind}.*: unknown stage kind; choose from {', '.join(KINDS)}")
@@ -165,8 +171,16 @@ def in_range(value: float, allowed: str) -> bool:
     raise ValueError(f"bad conf range {allowed!r}")
 
 
-def default_stage(registry: StageRegistry, kind: str) -> str:
+def default_stage(registry: StageRegistry, kind: str, build=None) -> str:
+    """The preferred installed implementation; for detect, preferably one the site has built."""
     installed = registry.names(kind)
+    if kind == "detect" and build is not None and build.detectors:
+        for name in PREFERRED["detect"]:
+            family = (
+                getattr(registry.get(kind, name), "family", None) if name in installed else None
+            )
+            if family in build.detectors:
+                return name
     for name in PREFERRED.get(kind, ()):
         if name in installed:
             return name
@@ -175,9 +189,8 @@ def default_stage(registry: StageRegistry, kind: str) -> str:
         return usable[0]
     if kind == "detect":
         raise InputError(
-            "no landmark detector is available (the vision stages are not installed yet); "
-            "choose one explicitly, e.g. --stage detect=oracle to read a simulated clip's "
-            "truth.json"
+            "no landmark detector is installed; choose one explicitly, e.g. --stage "
+            "detect=oracle to read a simulated clip's truth.json"
         )
     raise InputError(f"no {kind} stage is installed")
 
@@ -198,8 +211,13 @@ def open_context(query: Query, need_video: bool = True) -> StageContext:
     build = load_site_build(site)
     video = camera = compass = None
     if query.video is not None and need_video:
-        video = VideoSource(query.video)
+        video = VideoSource(query.video, max_side_px=WORKING_MAX_SIDE_PX)
         video.frame_times()  # a truncated file is refused here, before any stage runs
+        if video.last_frame_s < MIN_SWEEP_S:
+            raise InputError(
+                f"video {query.video} is {video.last_frame_s:.2f} s long; a sweep needs at "
+                f"least {MIN_SWEEP_S:.0f} s (6-8 s is best)"
+            )
         hfov = query.hfov_deg or site.camera.hfov_deg
         camera = Intrinsics(video.info.width, video.info.height, hfov)
     if query.compass is not None:
@@ -253,6 +271,16 @@ def input_digests(ctx: StageContext, stage: Stage) -> dict[str, str]:
     if callable(extra):
         digests.update(extra(ctx))
     return digests
+
+
+def check_stage_inputs(ctx: StageContext, selection: Selection, registry, kinds=KINDS) -> None:
+    """Let each stage refuse its extra inputs (a missing detector, weights file, truth.json)
+    before anything is written."""
+    for kind in kinds:
+        stage = selection.stage(registry, kind)
+        extra = getattr(stage, "input_digests", None)
+        if callable(extra):
+            extra(ctx)
 
 
 def content_key(stage: Stage, upstream_keys: dict[str, str], digests: dict[str, str]) -> str:

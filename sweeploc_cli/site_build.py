@@ -13,6 +13,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -30,6 +31,8 @@ class SiteBuild:
     grid_step_m: float
     sweeps: int
     params: dict | None = None  # the build parameters (seed, grid step, ...) from build.json
+    folder: Path | None = None  # where the build lives (None for an unsaved build)
+    detectors: dict | None = None  # family -> detector_build.DetectorInfo of the built detectors
 
     def digest(self) -> str:
         """What stages reading the build key their cache on: site content and build parameters."""

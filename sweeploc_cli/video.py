@@ -35,7 +35,7 @@ class VideoInfo:
 class VideoSource:
     """A video file OpenCV can read (mp4, mov, avi, mkv)."""
 
-    def __init__(self, path: str | Path):
+    def __init__(self, path: str | Path, max_side_px: int | None = None):
         self.path = Path(path)
         if not self.path.is_file():
             raise InputError(f"video {self.path} does not exist")
@@ -52,7 +52,12 @@ class VideoSource:
             raise InputError(f"video {self.path} has no frame rate in its container")
         if count <= 0:
             raise InputError(f"video {self.path} has no frames")
-        self.info = VideoInfo(float(fps), count, frame.shape[1], frame.shape[0])
+        height, width = frame.shape[:2]
+        # Frames are shrunk to the working size as they are read; info describes what stages see.
+        self.scale = min(1.0, max_side_px / max(width, height)) if max_side_px else 1.0
+        self.source_size = (width, height)
+        size = (max(1, round(width * self.scale)), max(1, round(height * self.scale)))
+        self.info = VideoInfo(float(fps), count, *size)
         self._digest: str | None = None
         self._times: np.ndarray | None = None
 
@@ -113,6 +118,9 @@ class VideoSource:
                     ok, frame = capture.read()
                     if not ok:
                         break
+                    if self.scale < 1.0:
+                        size = (self.info.width, self.info.height)
+                        frame = cv2.resize(frame, size, interpolation=cv2.INTER_AREA)
                     yield index, float(self.frame_time(index)), frame
                 index += 1
         finally:

@@ -58,11 +58,11 @@ def test_second_build_is_reused_and_an_edit_invalidates_it(site_copy):
 
 
 def test_build_site_command(site_copy):
-    result = run_cli("build-site", site_copy, "--sweeps", 300, "--json")
+    result = run_cli("build-site", site_copy, "--sweeps", 300, "--detector", "none", "--json")
     assert result.returncode == 0, result.stderr
     summary = json.loads(result.stdout)
     assert summary["reused"] is False and summary["sweeps"] == 300
-    again = run_cli("build-site", site_copy, "--sweeps", 300, "--json")
+    again = run_cli("build-site", site_copy, "--sweeps", 300, "--detector", "none", "--json")
     assert json.loads(again.stdout)["reused"] is True
     bad = run_cli("build-site", site_copy / "missing")
     assert bad.returncode != 0 and "Traceback" not in bad.stderr

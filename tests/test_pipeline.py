@@ -158,10 +158,11 @@ def test_locate_end_to_end_with_oracle(clip, site_dir):
     assert json.loads((clip / "run" / "location.json").read_text())["xy_m"] == loc["xy_m"]
 
 
-def test_without_a_detector_choice_locate_says_none_is_available(clip, site_dir):
+def test_without_a_built_detector_locate_says_how_to_build_it(clip, site_dir):
     result = locate(clip, site_dir)
     assert result.returncode == 2
-    assert "no landmark detector is available" in one_error_line(result)
+    line = one_error_line(result)
+    assert "has no cnn detector" in line and "--detector cnn" in line
 
 
 def _run(ctx, workspace, **settings):
@@ -310,6 +311,21 @@ def _truncated_copy(source, target):
     return target
 
 
+def _first_frames(source, target, count):
+    """The first `count` frames of a clip (30 fps: 20 frames are 0.63 s)."""
+    capture = cv2.VideoCapture(str(source))
+    writer = None
+    for _ in range(count):
+        ok, frame = capture.read()
+        if writer is None:
+            size = (frame.shape[1], frame.shape[0])
+            writer = cv2.VideoWriter(str(target), cv2.VideoWriter_fourcc(*"mp4v"), 30.0, size)
+        writer.write(frame)
+    writer.release()
+    capture.release()
+    return target
+
+
 def _compass(tmp_path, text):
     path = tmp_path / "compass.csv"
     path.write_text(text)
@@ -336,6 +352,8 @@ def _compass(tmp_path, text):
         ("prior_not_finite", "need finite"),
         ("work_is_a_file", "cannot write"),
         ("plot_is_a_folder", "is a folder"),
+        ("video_under_a_second", "a sweep needs at least 1 s"),
+        ("missing_weights", "no file at"),
     ],
 )
 def test_bad_input_gives_one_clear_line(case, expected, clip, site_dir, tmp_path):
@@ -377,6 +395,10 @@ def test_bad_input_gives_one_clear_line(case, expected, clip, site_dir, tmp_path
         extra += ["--prior", "nan,5,1"]
     elif case == "plot_is_a_folder":
         extra += ["--plot", tmp_path]
+    elif case == "video_under_a_second":
+        video = _first_frames(clip / "video.mp4", tmp_path / "short.mp4", 20)
+    elif case == "missing_weights":
+        extra = ["--stage", "detect=cnn", "--set", f"detect.weights={tmp_path / 'none.pt'}"]
     work = tmp_path / "run"
     if case == "work_is_a_file":
         work.write_text("a file")

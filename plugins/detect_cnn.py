@@ -1,0 +1,27 @@
+"""detect=cnn: the learned detector that build-site trains from the survey (paper 4.1).
+
+Architecture, training and the weights format: docs/detector-cnn.md. `--set
+detect.weights=PATH` runs weights trained elsewhere (e.g. by build-site on a GPU machine);
+they must have been trained for this site's landmarks.
+"""
+
+from __future__ import annotations
+
+from sweeploc_cli.hookspecs import hookimpl
+from sweeploc_cli.vision.detect_stage import DetectorStage
+
+
+class CnnDetectorStage(DetectorStage):
+    name = "cnn"
+    family = "cnn"
+    version = 1
+    description = "small two-stage CNN trained by build-site (torch, CPU)"
+    default_conf = {
+        **DetectorStage.default_conf,
+        "weights": None,  # a cnn.pt to use instead of the site build's
+    }
+
+
+@hookimpl
+def sweeploc_register_stages(register):
+    register(CnnDetectorStage)

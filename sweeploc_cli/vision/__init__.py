@@ -1,0 +1,1 @@
+"""Vision: landmark detectors (trained or indexed by build-site), start-frame schedule, tracking."""

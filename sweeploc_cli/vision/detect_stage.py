@@ -1,0 +1,129 @@
+"""The detect stage of a built detector (cnn, sift): detection on compass-chosen start frames.
+
+Subclasses name the detector `family`; the rest is shared: the start-frame schedule
+(vision/schedule.py), the confidence threshold delta (paper 7.3) on 1 - background
+probability, and loading the detector once per process (track=framewise and identify reuse
+it through `detector_for`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+from ..stages import Artifact, Stage
+from .schedule import StartFrameSchedule
+
+_LOADED: dict[tuple, object] = {}  # (family, folder or weights, options) -> LandmarkDetector
+
+
+class DetectorStage(Stage):
+    kind = "detect"
+    family = ""  # the detector family (vision/detector.py FAMILIES)
+    uses = ("video", "compass", "camera", "site")
+    conf_ranges = {"delta": "0..1", "turn_fraction": ">0", "max_gap_frames": ">=1"}
+    default_conf = {
+        "delta": 0.5,  # paper 7.3: ROIs below this confidence (1 - p_background) are dropped
+        "schedule": "compass",  # start frames by camera turn; "every": all frames (slow)
+        "turn_fraction": 0.5,  # detect again after turning this share of the field of view
+        "max_gap_frames": 30,  # ... or after this many frames, whichever comes first
+    }
+
+    def input_digests(self, ctx) -> dict:
+        weights = self.conf.get("weights")
+        if weights:
+            return {"weights": _file_digest(Path(weights))}
+        return {"detector": self._info(ctx).key}
+
+    def _info(self, ctx):
+        from ..detector_build import current_detector
+
+        return current_detector(ctx.site, ctx.build, self.family)
+
+    def options(self) -> dict:
+        """Run-time options the family's load() receives."""
+        return {"weights": self.conf.get("weights")} if self.conf.get("weights") else {}
+
+    def detector(self, ctx):
+        """The loaded LandmarkDetector (cached per process)."""
+        from .detector import family as family_module
+
+        module = family_module(self.family)
+        weights = self.conf.get("weights")
+        folder = None if weights else self._info(ctx).folder
+        cache_key = (self.family, str(weights or folder), repr(sorted(self.options().items())))
+        if cache_key not in _LOADED:
+            _LOADED[cache_key] = module.load(
+                folder or Path(weights).parent, list(ctx.build.landmark_ids), self.options()
+            )
+        return _LOADED[cache_key]
+
+    def start_frames(self, ctx) -> list[int]:
+        count = ctx.video.info.frame_count
+        if self.conf["schedule"] == "every":
+            return list(range(count))
+        if self.conf["schedule"] != "compass":
+            raise InputError("detect.schedule must be 'compass' or 'every'")
+        times = ctx.video.frame_times()
+        headings = ctx.compass.heading_at(times)
+        schedule = StartFrameSchedule(
+            ctx.camera.hfov_deg, float(self.conf["turn_fraction"]), int(self.conf["max_gap_frames"])
+        )
+        return [i for i in range(len(times)) if schedule.is_start(i, float(headings[i]))]
+
+    def run(self, ctx, upstream) -> Artifact:
+        detector = self.detector(ctx)
+        k1 = detector.num_classes
+        frames = self.start_frames(ctx)
+        delta = float(self.conf["delta"])
+        frame_index, boxes, probs = [], [], []
+        for index, _, image in ctx.frames(frames):
+            b, p = detector.detect(image)
+            keep = (1.0 - p[:, -1]) >= delta
+            frame_index += [index] * int(keep.sum())
+            boxes.append(b[keep])
+            probs.append(p[keep])
+        probs_array = np.concatenate(probs).astype(np.float32) if probs else np.zeros((0, k1))
+        return Artifact(
+            data={
+                "detector": self.name,
+                "detector_family": self.family,
+                "detector_conf": dict(self.conf),
+                "landmarks": list(ctx.build.landmark_ids),
+                "background_column": True,
+                "frames_processed": frames,
+                "frame_count": int(ctx.video.info.frame_count),
+                "detections": len(frame_index),
+            },
+            arrays={
+                "frame_index": np.asarray(frame_index, np.int32),
+                "box_xywh": (
+                    np.concatenate(boxes).astype(np.float32) if boxes else np.zeros((0, 4))
+                ).astype(np.float32),
+                "score": (1.0 - probs_array[:, -1]).astype(np.float32),
+                "probs": probs_array.astype(np.float32),
+            },
+        )
+
+
+def detector_for(ctx, detect_artifact):
+    """The detector that made `detect_artifact`, or None (the oracle has no image model)."""
+    from ..plugins import stage_registry
+
+    data = detect_artifact.data
+    if not data.get("detector_family"):
+        return None
+    stage_class = stage_registry().get("detect", data["detector"])
+    return stage_class(data.get("detector_conf") or {}).detector(ctx)
+
+
+def _file_digest(path: Path) -> str:
+    if not path.is_file():
+        raise InputError(f"--set detect.weights: no file at {path}")
+    try:
+        return hashlib.sha256(path.read_bytes()).hexdigest()
+    except OSError as exc:
+        raise InputError(f"--set detect.weights: cannot read {path} ({exc.strerror})") from None

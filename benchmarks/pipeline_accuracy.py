@@ -76,7 +76,12 @@ def run_query(args) -> list[dict]:
             for locate_name in LOCATORS:
                 selection = resolve_selection(
                     registry,
-                    {"detect": "oracle", "filter": filter_name, "locate": locate_name},
+                    {
+                        "detect": "oracle",
+                        "track": "iou",
+                        "filter": filter_name,
+                        "locate": locate_name,
+                    },
                     {"detect": {"confusion": confusion}},
                 )
                 result = run_pipeline(
@@ -123,7 +128,7 @@ def time_stages(site_dir: Path, queries: list[Path], confusion: float, repeats: 
     for query_dir in queries:
         ctx = open_context(Query(site_dir, query_dir / "video.mp4", query_dir / "compass.csv"))
         workspace = Workspace(CACHE / "runs" / f"{query_dir.parent.name}-{query_dir.name}")
-        choice = {"detect": "oracle", "filter": "hmm"}
+        choice = {"detect": "oracle", "track": "iou", "filter": "hmm"}
         selection = resolve_selection(registry, choice, {"detect": {"confusion": confusion}})
         artifacts = run_pipeline(ctx, selection, workspace, registry).artifacts
         stages = [("filter", name) for name in FILTERS] + [("locate", n) for n in LOCATORS]

@@ -1,6 +1,9 @@
 """detect=oracle: detections read from the simulator's ground truth, with a confusion model.
 
-It exists to test and measure everything downstream of vision (never a default). Its class
+It exists to test and measure everything downstream of vision (never a default). It detects
+on every `every_n_frames`-th frame (`schedule="every"`) or, like a real detector in the
+detect-and-track pipeline (paper 4.2), only on the compass start frames of
+`sweeploc_cli/vision/schedule.py` (`schedule="compass"`). Its class
 probabilities come from a model of a real detector's mistakes: with probability `confusion`
 an appearance of a landmark (a run of frames in which it is visible) peaks on a wrong
 landmark, preferring look-alikes (similar brand colour) and nearby ones, as a detector does.
@@ -29,12 +32,15 @@ NEARBY_SCALE_M = 6.0
 class OracleDetector(Stage):
     kind = "detect"
     name = "oracle"
-    version = 2
+    version = 3
     description = "reads truth.json beside a simulated clip (testing only; never a default)"
-    uses = ("video", "site")  # the site: its landmark order and confusion model
+    # The site: its landmark order and confusion model; compass and camera: the compass schedule.
+    uses = ("video", "site", "compass", "camera")
     default_allowed = False
     conf_ranges = {
         "every_n_frames": ">=1",
+        "turn_fraction": ">0",
+        "max_gap_frames": ">=1",
         "confusion": "0..1",
         "min_visible": "0..1",
         "min_box_px": ">=0",
@@ -43,7 +49,10 @@ class OracleDetector(Stage):
     }
     default_conf = {
         "truth": None,  # path to truth.json; default: beside the video
-        "every_n_frames": 1,  # detection schedule
+        "schedule": "every",  # or "compass": only on the start frames (vision/schedule.py)
+        "every_n_frames": 1,  # schedule "every": detect on every n-th frame
+        "turn_fraction": 0.5,  # schedule "compass": detect after turning this share of the view
+        "max_gap_frames": 30,  # schedule "compass": and at least this often
         "confusion": 0.0,  # share of landmark appearances that peak on a wrong landmark
         "confusion_per": "appearance",  # or "detection": each detection decides alone
         "min_visible": 0.5,  # visible_fraction a board needs to be detected
@@ -79,8 +88,8 @@ class OracleDetector(Stage):
         ids = list(ctx.build.landmark_ids)
         index = {lm: i for i, lm in enumerate(ids)}
         rng = np.random.default_rng(int(conf["seed"]))
-        step = max(1, int(conf["every_n_frames"]))
-        frames = [f for f in truth["frames"] if f["index"] % step == 0]
+        chosen = set(self.frames_to_process(ctx, truth["frame_count"]))
+        frames = [f for f in truth["frames"] if f["index"] in chosen]
         rows = _visible_boxes(frames, index, conf)
         wrong = _confusion_targets(ctx.site, ids, rows, conf, rng)
         probs = np.zeros((len(rows), len(ids) + 1), np.float32)
@@ -104,6 +113,25 @@ class OracleDetector(Stage):
                 "score": (1.0 - probs[:, -1]).astype(np.float32),
                 "probs": probs.astype(np.float32),
             },
+        )
+
+    def frames_to_process(self, ctx, frame_count: int) -> list[int]:
+        """The frame indices the detector runs on, by the configured schedule."""
+        schedule = self.conf["schedule"]
+        if schedule == "every":
+            return list(range(0, frame_count, max(1, int(self.conf["every_n_frames"]))))
+        if schedule != "compass":
+            raise InputError(f"detect.schedule must be 'every' or 'compass', not {schedule!r}")
+        if ctx.compass is None or ctx.video is None or ctx.camera is None:
+            raise InputError("detect.schedule=compass needs the video and its compass log")
+        from sweeploc_cli.vision.schedule import start_frames
+
+        headings = ctx.compass.heading_at(ctx.video.frame_times())
+        return start_frames(
+            headings,
+            ctx.camera.hfov_deg,
+            float(self.conf["turn_fraction"]),
+            int(self.conf["max_gap_frames"]),
         )
 
 

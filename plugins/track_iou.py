@@ -9,7 +9,6 @@ with the Hungarian assignment (scipy).
 from __future__ import annotations
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 from sweeploc_cli.hookspecs import hookimpl
 from sweeploc_cli.stages import Artifact, Stage
@@ -37,6 +36,8 @@ class IouTracker(Stage):
     }
 
     def run(self, ctx, upstream) -> Artifact:
+        from scipy.optimize import linear_sum_assignment  # 0.8 s to import: only when run
+
         det = upstream["detect"].arrays
         frame_index = det["frame_index"]
         boxes = det["box_xywh"].astype(float)

@@ -258,6 +258,8 @@ def too_few_landmarks(method: str, sightings: Sightings, needed: int = 2) -> dic
     """The failure for fewer than `needed` usable landmarks, or None when there are enough."""
     if len(sightings) >= needed:
         return None
+    if not len(sightings):
+        return failure(method, "no landmark was recognised in the video", sightings)
     return failure(
         method, f"fewer than {needed} usable landmarks (got {len(sightings)})", sightings
     )

@@ -1,0 +1,210 @@
+"""track=kcf (paper 4.2): detect-and-track with bidirectional KCF, streaming over the frames.
+
+The detector ran only on start frames; each detected ROI is tracked forwards and backwards
+with OpenCV's KCF until it leaves the view or is lost (sweeploc_cli/vision/kcf_tracking.py),
+tracks of one board from different start frames become one sequence, and fragments pointing
+the same way are joined at the end (sweeploc_cli/tracks.py). The frames are read once, in
+order (decoded a few frames ahead by a worker thread), and only `max_backtrack_frames`
+downscaled frames are kept; reading stops once every track has ended after the last
+detection.
+
+Each ROI takes the class probabilities of the detection its track started from
+(`roi_probs: start_detection`); identify may re-score the ROIs with the detector.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+from collections.abc import Iterable, Iterator
+from contextlib import closing
+
+import numpy as np
+
+from sweeploc_cli.errors import InputError
+from sweeploc_cli.hookspecs import hookimpl
+from sweeploc_cli.stages import Artifact, Stage
+from sweeploc_cli.tracks import merge_fragments, roi_bearings_deg
+
+SETTINGS = (
+    "scale",
+    "min_patch_px",
+    "max_patch_px",
+    "max_backtrack_frames",
+    "min_appearance",
+    "motion_tolerance_px",
+    "motion_tolerance_patch",
+    "motion_tolerance_share",
+    "min_inside",
+    "max_misses",
+    "match_iou",
+    "match_margin_px",
+    "reinit_gap_frames",
+)
+
+
+class KcfTracker(Stage):
+    kind = "track"
+    name = "kcf"
+    version = 1
+    description = "tracks each detection forwards and backwards with KCF (paper 4.2)"
+    uses = ("video", "compass", "camera")
+    conf_ranges = {
+        "scale": "0.05..1",
+        "min_patch_px": ">=4",
+        "max_patch_px": ">=4",
+        "max_backtrack_frames": ">=0",
+        "min_appearance": "-1..1",
+        "motion_tolerance_px": ">=0",
+        "motion_tolerance_patch": ">=0",
+        "motion_tolerance_share": ">=0",
+        "min_inside": "0..1",
+        "max_misses": ">=0",
+        "match_iou": "0..1",
+        "match_margin_px": ">=0",
+        "reinit_gap_frames": ">=0",
+        "merge_bearing_deg": ">=0",
+    }
+    default_conf = {
+        "scale": 0.5,  # KCF runs on frames downscaled by this (boxes are reported full-size)
+        "min_patch_px": 16,  # KCF's patch around a small board, in downscaled pixels
+        "max_patch_px": 32,  # KCF halves its input for a bigger patch (its cost ~ area)
+        # Past frames kept for backward tracking: back to the previous start frame (the
+        # compass schedule detects at least every 30 frames) plus a margin.
+        "max_backtrack_frames": 45,
+        "min_appearance": 0.5,  # correlation with the detection's patch below this: lost
+        # Residual motion per frame beyond the compass's prediction that ends a track: more
+        # than this many px (or this share of KCF's patch) plus this share of the prediction.
+        "motion_tolerance_px": 24.0,
+        "motion_tolerance_patch": 0.5,
+        "motion_tolerance_share": 0.3,
+        "min_inside": 0.5,  # share of the ROI inside the frame to stay in view
+        "max_misses": 2,  # frames without a KCF peak before the track ends
+        "match_iou": 0.3,  # a detection continues a track it overlaps this much
+        "match_margin_px": 6.0,  # boxes grown by this before that IoU (small boards)
+        # A track detected again within this many frames of its start (and still on the box)
+        # keeps its KCF instead of restarting: detections on every frame stay cheap.
+        "reinit_gap_frames": 5,
+        "merge_bearing_deg": 2.0,  # join fragments pointing the same way (sweeploc_cli/tracks.py)
+    }
+
+    def run(self, ctx, upstream) -> Artifact:
+        from sweeploc_cli.vision.kcf_tracking import (
+            BidirectionalKcfTracker,
+            KcfSettings,
+            RotationMotion,
+        )
+
+        detect = upstream["detect"]
+        det = detect.arrays
+        if ctx.video is None or ctx.camera is None:
+            raise InputError("track=kcf needs the query video")
+        try:
+            settings = KcfSettings(**{key: self.conf[key] for key in SETTINGS})
+        except ValueError as exc:
+            raise InputError(f"track=kcf: {exc}") from None
+        by_frame: dict[int, list] = {}
+        for row, frame in enumerate(det["frame_index"].tolist()):
+            by_frame.setdefault(frame, []).append((row, det["box_xywh"][row]))
+        times = ctx.video.frame_times()
+        if ctx.compass is not None:
+            headings = ctx.compass.heading_at(times)
+        else:  # no compass: KCF alone, without motion compensation
+            headings = np.zeros(len(times))
+        tracker = BidirectionalKcfTracker(
+            settings,
+            (ctx.camera.width, ctx.camera.height),
+            RotationMotion(ctx.camera.focal_px, ctx.camera.cx),
+        )
+        last_detection = max(by_frame, default=-1)
+        if by_frame:
+            with closing(read_ahead(ctx.frames())) as frames:
+                for index, _, image in frames:
+                    heading = headings[min(index, len(headings) - 1)]
+                    tracker.push(index, image, heading, by_frame.get(index, ()))
+                    if index >= last_detection and not tracker.active:
+                        break  # every track has ended and no detection is left: stop decoding
+        result = tracker.finish()
+        sequence = result.sequence
+        merge = float(self.conf["merge_bearing_deg"])
+        if len(sequence) and ctx.compass is not None and merge > 0:
+            bearings = roi_bearings_deg(ctx, result.frame_index, result.box_xywh.astype(float))
+            sequence = merge_fragments(
+                sequence, result.frame_index, result.box_xywh.astype(float), bearings, merge
+            )
+        order = np.lexsort((result.frame_index, sequence))
+        source = result.detection[order]
+        return Artifact(
+            data={
+                "tracker": self.name,
+                "sequences": int(len(np.unique(sequence))),
+                "landmarks": detect.data["landmarks"],
+                "roi_probs": "start_detection",
+                "start_frames": len(by_frame),
+                **result.stats.as_dict(),
+            },
+            arrays={
+                "sequence": sequence[order].astype(np.int32),
+                "frame_index": result.frame_index[order].astype(np.int32),
+                "box_xywh": result.box_xywh[order].astype(np.float32),
+                "probs": det["probs"][source].astype(np.float32).reshape(len(order), -1),
+                "score": det["score"][source].astype(np.float32),
+            },
+        )
+
+
+_END = object()
+
+
+def read_ahead(items: Iterable, depth: int = 4) -> Iterator:
+    """The items of `items`, in order, produced by a worker thread up to `depth` ahead.
+
+    OpenCV releases the GIL while it decodes, so the next frames decode on the other core
+    while this one is tracked: the stage takes about the longer of decoding and tracking
+    instead of their sum. Memory stays bounded (depth frames); stopping early stops the
+    worker, which closes the frame source.
+    """
+    pending: queue.Queue = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+
+    def put(item) -> bool:
+        while not stop.is_set():
+            try:
+                pending.put(item, timeout=0.05)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def work() -> None:
+        source = iter(items)
+        try:
+            for item in source:
+                if not put(item):
+                    break
+            put(_END)
+        except Exception as exc:  # noqa: BLE001 - handed to the consumer, which raises it
+            put(exc)
+        finally:
+            close = getattr(source, "close", None)
+            if close is not None:
+                close()
+
+    worker = threading.Thread(target=work, name="sweeploc-read-ahead", daemon=True)
+    worker.start()
+    try:
+        while True:
+            item = pending.get()
+            if item is _END:
+                return
+            if isinstance(item, Exception):
+                raise item
+            yield item
+    finally:
+        stop.set()
+        worker.join()
+
+
+@hookimpl
+def sweeploc_register_stages(register):
+    register(KcfTracker)

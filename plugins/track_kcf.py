@@ -147,7 +147,9 @@ class KcfTracker(Stage):
                 "sequence": sequence[order].astype(np.int32),
                 "frame_index": result.frame_index[order].astype(np.int32),
                 "box_xywh": result.box_xywh[order].astype(np.float32),
-                "probs": det["probs"][source].astype(np.float32).reshape(len(order), -1),
+                "probs": det["probs"][source]
+                .astype(np.float32)
+                .reshape(len(order), det["probs"].shape[1]),
                 "score": det["score"][source].astype(np.float32),
             },
         )

@@ -137,3 +137,82 @@ def test_a_huge_video_is_read_at_the_working_size(tmp_path):
     shapes = {frame.shape for _, _, frame in video.frames()}
     assert shapes == {(240, 320, 3)}
     assert VideoSource(path).info.width == 640
+
+
+@pytest.mark.slow
+def test_locate_build_makes_the_survey_and_detector_then_localizes(site_copy, tmp_path):
+    """`locate --build` on a never-built site: tables, survey, sift index, then a position."""
+    from conftest import run_cli
+
+    from sweeploc_cli.sim.clip import SimParams, simulate_clip
+
+    clip = tmp_path / "clip"
+    params = SimParams(
+        at=(3.0, 5.0), seed=5, size=(320, 240), duration_s=3.0, sweep_deg=300, direction="cw"
+    )
+    simulate_clip(load_site(site_copy), params, clip)
+    args = ["locate", clip / "video.mp4", clip / "compass.csv", "--site", site_copy]
+    refused = run_cli(*args, "--work", tmp_path / "r0")
+    assert refused.returncode == 2 and "has not been built" in refused.stderr
+    done = run_cli(*args, "--build", "--stage", "detect=sift", "--work", tmp_path / "r1", "--json")
+    assert "Traceback" not in done.stderr
+    location = json.loads(done.stdout)
+    assert location["stages"]["detect"]["impl"] == "sift"
+    assert (site_copy / "build" / "detectors" / "sift" / "detector.json").is_file()
+    if location["success"]:
+        assert np.hypot(*(np.array(location["xy_m"]) - (3.0, 5.0))) < 3.0
+    else:
+        assert location["reason"]
+
+
+class _BlindDetector(detector_module.LandmarkDetector):
+    """Sees no board anywhere: what a video without landmarks gives a real detector."""
+
+    def detect(self, frame_bgr):
+        return detector_module.empty_detections(self.num_classes)
+
+    def classify(self, frame_bgr, boxes_xywh):
+        probs = np.zeros((len(boxes_xywh), self.num_classes), np.float32)
+        probs[:, -1] = 1.0
+        return probs
+
+
+def test_a_video_without_landmarks_is_not_localized_with_the_reason(
+    site_copy, counting_family, tmp_path
+):
+    from sweeploc_cli.hookspecs import hookimpl
+    from sweeploc_cli.pipeline import Query, open_context, resolve_selection, run_pipeline
+    from sweeploc_cli.plugins import plugin_manager, stage_registry
+    from sweeploc_cli.sim.clip import SimParams, simulate_clip
+    from sweeploc_cli.vision.detect_stage import DetectorStage
+    from sweeploc_cli.workspace import Workspace
+
+    sys.modules["counting_family"].load = lambda folder, ids, options: _BlindDetector(ids)
+
+    class BlindStage(DetectorStage):
+        name, family, version = "test-blind", "counting", 1
+
+    class Plugin:
+        @hookimpl
+        def sweeploc_register_stages(self, register):
+            register(BlindStage)
+
+    site = load_site(site_copy)
+    folder, _ = build_site(site, sweeps=300)
+    build_vision(site, folder, ["counting"], survey_per_landmark=1)
+    clip = tmp_path / "clip"
+    simulate_clip(site, SimParams(at=(3.0, 5.0), seed=2, size=(160, 120), duration_s=2.0), clip)
+    plugin = Plugin()
+    plugin_manager().register(plugin, name="blind")
+    try:
+        registry = stage_registry()
+        ctx = open_context(Query(site_copy, clip / "video.mp4", clip / "compass.csv"))
+        selection = resolve_selection(registry, {"detect": "test-blind"}, build=ctx.build)
+        result = run_pipeline(ctx, selection, Workspace(tmp_path / "run"), registry)
+    finally:
+        plugin_manager().unregister(plugin)
+    detect = result.artifacts["detect"].data
+    assert detect["detections"] == 0 and 0 < len(detect["frames_processed"]) < 60
+    location = result.artifacts["locate"].data
+    assert not location["success"]
+    assert location["reason"] == "no landmark was recognised in the video"

@@ -26,9 +26,9 @@ import argparse
 import json
 import math
 import os
-import resource
 import subprocess
 import sys
+import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -172,22 +172,25 @@ def speedups(rows: list[dict]) -> dict:
 
 
 def time_cli(site_dir: Path, queries: list[Path], detector: str) -> dict:
-    """`sweeploc locate` as a user runs it: fresh process, fresh run folder, one at a time."""
+    """`sweeploc locate` as a user runs it: fresh process, fresh run folder, one at a time.
+
+    Peak memory is the child's own maximum resident set (os.wait4 reports it per process).
+    """
     walls, rss = [], []
     for q in queries:
         work = CACHE / "cli-runs" / f"{detector}-{q.name}-{time.time_ns()}"
-        before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-        started = time.perf_counter()
-        done = subprocess.run(
-            [sys.executable, "-m", "sweeploc_cli", "locate", q / "video.mp4", q / "compass.csv",
-             "--site", site_dir, "--work", work, "--stage", f"detect={detector}", "--json"],
-            capture_output=True, text=True,
-        )  # fmt: skip
-        walls.append(time.perf_counter() - started)
-        peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-        rss.append(max(peak, before) / 1024)  # ru_maxrss is KiB on Linux: the max so far
-        if done.returncode not in (0, 1):
-            print(f"locate failed on {q}: {done.stderr.strip()[-300:]}", file=sys.stderr)
+        command = [sys.executable, "-m", "sweeploc_cli", "locate", q / "video.mp4",
+                   q / "compass.csv", "--site", site_dir, "--work", work,
+                   "--stage", f"detect={detector}", "--json"]  # fmt: skip
+        with tempfile.TemporaryFile("w+") as log:  # a file, not a pipe: it cannot fill up
+            started = time.perf_counter()
+            child = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=log)
+            _, status, usage = os.wait4(child.pid, 0)
+            walls.append(time.perf_counter() - started)
+            rss.append(usage.ru_maxrss / 1024)  # KiB on Linux
+            if os.waitstatus_to_exitcode(status) not in (0, 1):
+                log.seek(0)
+                print(f"locate failed on {q}: {log.read()[-300:]}", file=sys.stderr)
     return {
         "queries": len(queries),
         "median_wall_s": float(np.median(walls)),

@@ -149,13 +149,7 @@ def build_site_cmd(
     loaded = load_site_or_fail(site)
     families = {"all": list(FAMILIES), "none": []}.get(detector, [detector])
     with progress_bar() as bar:
-        tasks = {}
-
-        def report(step, done, total):
-            if step not in tasks:
-                tasks[step] = bar.add_task(step, total=total)
-            bar.update(tasks[step], completed=done)
-
+        report = _step_reporter(bar)
         folder, reused = build_site(loaded, None, sweeps, grid_step_m, seed, force, report)
         survey_task = None
 
@@ -185,6 +179,18 @@ def build_site_cmd(
     for d in detectors:
         how = "up to date" if d["reused"] else f"built in {d['elapsed_s']:.0f} s"
         stdout.print(f"detector {d['detector']} {how}: {d['folder']}")
+
+
+def _step_reporter(bar):
+    """report(step, done, total) for build_site: one progress-bar task per step."""
+    tasks = {}
+
+    def report(step, done, total):
+        if step not in tasks:
+            tasks[step] = bar.add_task(step, total=total)
+        bar.update(tasks[step], completed=done)
+
+    return report
 
 
 class _RichBuildProgress:
@@ -293,13 +299,7 @@ def _build_if_needed(site: Path, choices, registry) -> None:
     name = dict(choices).get("detect", PREFERRED["detect"][0])
     family = getattr(registry.get("detect", name), "family", None)
     with progress_bar() as bar:
-        tasks = {}
-
-        def report(step, done, total):
-            if step not in tasks:
-                tasks[step] = bar.add_task(step, total=total)
-            bar.update(tasks[step], completed=done)
-
+        report = _step_reporter(bar)
         folder, _ = find_site_build(loaded)  # a current build is kept, whatever its --sweeps
         if folder is None:
             folder, _ = build_site(loaded, progress=report)

@@ -52,3 +52,14 @@ def extract_crops(
             borderMode=cv2.BORDER_REPLICATE,
         )  # fmt: skip
     return crops
+
+
+def nms(boxes_xywh: np.ndarray, scores: np.ndarray, iou: float) -> np.ndarray:
+    """Indices kept by greedy non-maximum suppression (OpenCV's NMSBoxes), best first."""
+    if len(boxes_xywh) == 0:
+        return np.zeros(0, np.int64)
+    keep = cv2.dnn.NMSBoxes(
+        [list(map(float, b)) for b in boxes_xywh], [float(s) for s in scores], 0.0, float(iou)
+    )
+    keep = np.asarray(keep, np.int64).reshape(-1)
+    return keep[np.argsort(-scores[keep], kind="stable")]

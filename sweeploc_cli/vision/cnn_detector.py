@@ -23,11 +23,10 @@ import os
 import time
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from ..errors import InputError
-from .detector import LandmarkDetector, empty_detections
+from .cnn_runtime import TwoStageCnn
 
 log = logging.getLogger(__name__)
 
@@ -255,56 +254,32 @@ def _set_threads(threads) -> None:
         torch.set_num_threads(os.cpu_count() or 1)
 
 
-class CnnDetector(LandmarkDetector):
-    """The locator finds boxes, the crop classifier scores them (K landmarks + background)."""
-
-    name = "cnn"
+class CnnDetector(TwoStageCnn):
+    """The locator finds boxes, the crop classifier scores them (K landmarks + background);
+    this one runs the torch networks (training, `engine=torch`)."""
 
     def __init__(self, landmark_ids, locator, classifier, meta: dict, options: dict):
-        super().__init__(landmark_ids)
+        super().__init__(landmark_ids, meta, options)
         num_classes = classifier.hparams["num_classes"]
         if num_classes != self.num_classes:
             raise InputError(f"cnn weights have {num_classes} classes, expected {self.num_classes}")
         self.locator = locator
         self.classifier = classifier
-        self.meta = meta
-        self.options = options
-        self.work_width = int(meta["work_width"])
-        self.crop_size = tuple(int(v) for v in meta["crop_size"])
-        self.crop_margin = float(meta["crop_margin"])
         _set_threads(options.get("threads"))
 
-    def detect(self, frame_bgr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        from .cnn_augment import clip_boxes
-        from .cnn_train import locate
-
-        height, width = frame_bgr.shape[:2]
-        scale = self.work_width / width
-        size = (self.work_width, max(8, round(height * scale)))
-        interpolation = cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR
-        small = cv2.resize(frame_bgr, size, interpolation=interpolation)
-        boxes, _ = locate(
-            self.locator,
-            small,
-            int(self.options["max_boxes"]),
-            float(self.options["min_objectness"]),
-            float(self.options["nms_iou"]),
-        )
-        boxes = clip_boxes(boxes / np.float32(scale), width, height)
-        boxes = boxes[(boxes[:, 2] >= 2) & (boxes[:, 3] >= 2)]
-        if len(boxes) == 0:
-            return empty_detections(self.num_classes)
-        return boxes.astype(np.float32), self.classify(frame_bgr, boxes)
-
-    def classify(self, frame_bgr: np.ndarray, boxes_xywh: np.ndarray) -> np.ndarray:
+    def locator_output(self, image_bgr: np.ndarray) -> np.ndarray:
         import torch
 
-        from .cnn_model import extract_crops, to_tensor
+        from .cnn_model import to_tensor
 
-        boxes = np.asarray(boxes_xywh, np.float32).reshape(-1, 4)
-        if len(boxes) == 0:
-            return np.zeros((0, self.num_classes), np.float32)
-        crops = extract_crops(frame_bgr, boxes, self.crop_size, self.crop_margin)
         with torch.inference_mode():
-            probs = torch.softmax(self.classifier(to_tensor(crops)), 1)
+            return self.locator(to_tensor(image_bgr))[0].numpy()
+
+    def classifier_probs(self, crops_bgr: np.ndarray) -> np.ndarray:
+        import torch
+
+        from .cnn_model import to_tensor
+
+        with torch.inference_mode():
+            probs = torch.softmax(self.classifier(to_tensor(crops_bgr)), 1)
         return probs.numpy().astype(np.float32)

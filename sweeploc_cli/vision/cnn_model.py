@@ -15,13 +15,12 @@ The crop geometry (`crop_regions`, `extract_crops`) is used by training and infe
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 import torch
 from torch import nn
 from torch.nn import functional as F
 
-from .cnn_crops import crop_regions, extract_crops  # noqa: F401  (torch-free: cnn_runtime)
+from .cnn_crops import crop_regions, extract_crops, nms  # noqa: F401  (torch-free: cnn_runtime)
 
 LOCATOR_STRIDE = 4
 HEAT, LEFT, TOP, RIGHT, BOTTOM = range(5)
@@ -141,14 +140,3 @@ def decode_boxes(
     x0, y0 = centre_x - dist[0], centre_y - dist[1]
     boxes = torch.stack([x0, y0, centre_x + dist[2] - x0, centre_y + dist[3] - y0], 1)
     return boxes.numpy().astype(np.float32), scores[top].numpy().astype(np.float32)
-
-
-def nms(boxes_xywh: np.ndarray, scores: np.ndarray, iou: float) -> np.ndarray:
-    """Indices kept by greedy non-maximum suppression (OpenCV's NMSBoxes), best first."""
-    if len(boxes_xywh) == 0:
-        return np.zeros(0, np.int64)
-    keep = cv2.dnn.NMSBoxes(
-        [list(map(float, b)) for b in boxes_xywh], [float(s) for s in scores], 0.0, float(iou)
-    )
-    keep = np.asarray(keep, np.int64).reshape(-1)
-    return keep[np.argsort(-scores[keep], kind="stable")]

@@ -17,6 +17,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from .cnn_crops import extract_crops, nms
 from .detector import LandmarkDetector, empty_detections
 from .onnx_net import OnnxNet
 
@@ -139,31 +140,29 @@ def read_copies(weights: Path) -> tuple[dict, Path, Path] | None:
     return meta, locator_path, classifier_path
 
 
-def nms_np(boxes_xywh: np.ndarray, scores: np.ndarray, iou: float) -> np.ndarray:
-    """Indices kept by OpenCV's greedy NMS, best first (as cnn_model.nms)."""
-    if len(boxes_xywh) == 0:
-        return np.zeros(0, np.int64)
-    keep = cv2.dnn.NMSBoxes(
-        [list(map(float, b)) for b in boxes_xywh], [float(s) for s in scores], 0.0, float(iou)
-    )
-    keep = np.asarray(keep, np.int64).reshape(-1)
-    return keep[np.argsort(-scores[keep], kind="stable")]
+class TwoStageCnn(LandmarkDetector):
+    """detect() and classify() of the cnn family over any runtime of its two networks.
 
-
-class OnnxCnnDetector(LandmarkDetector):
-    """detect() and classify() of CnnDetector on the ONNX networks (same outputs, no torch)."""
+    Subclasses give locator_output(image) -> (5, h, w) for a work-scale image whose sides are
+    multiples of 32, and classifier_probs(crops) -> (B, K+1) softmax probabilities.
+    """
 
     name = "cnn"
 
-    def __init__(self, landmark_ids, networks: OnnxNetworks, meta: dict, options: dict):
+    def __init__(self, landmark_ids, meta: dict, options: dict):
         super().__init__(landmark_ids)
-        self.networks = networks
         self.meta = meta
         self.options = options
         self.work_width = int(meta["work_width"])
         self.crop_size = tuple(int(v) for v in meta["crop_size"])
         self.crop_margin = float(meta["crop_margin"])
         self.stride = int(meta.get("locator_stride", 4))
+
+    def locator_output(self, image_bgr: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def classifier_probs(self, crops_bgr: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
 
     def detect(self, frame_bgr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         height, width = frame_bgr.shape[:2]
@@ -175,12 +174,12 @@ class OnnxCnnDetector(LandmarkDetector):
         if pad_h or pad_w:
             small = cv2.copyMakeBorder(small, 0, pad_h, 0, pad_w, cv2.BORDER_REPLICATE)
         boxes, scores = decode_boxes_np(
-            self.networks.locator_output(small),
+            self.locator_output(small),
             int(self.options["max_boxes"]),
             float(self.options["min_objectness"]),
             self.stride,
         )
-        keep = nms_np(boxes, scores, float(self.options["nms_iou"]))
+        keep = nms(boxes, scores, float(self.options["nms_iou"]))
         boxes = _clip(boxes[keep] / np.float32(scale), width, height)
         boxes = boxes[(boxes[:, 2] >= 2) & (boxes[:, 3] >= 2)]
         if len(boxes) == 0:
@@ -188,13 +187,25 @@ class OnnxCnnDetector(LandmarkDetector):
         return boxes.astype(np.float32), self.classify(frame_bgr, boxes)
 
     def classify(self, frame_bgr: np.ndarray, boxes_xywh: np.ndarray) -> np.ndarray:
-        from .cnn_crops import extract_crops
-
         boxes = np.asarray(boxes_xywh, np.float32).reshape(-1, 4)
         if len(boxes) == 0:
             return np.zeros((0, self.num_classes), np.float32)
         crops = extract_crops(frame_bgr, boxes, self.crop_size, self.crop_margin)
-        return self.networks.classifier_probs(crops)
+        return self.classifier_probs(crops)
+
+
+class OnnxCnnDetector(TwoStageCnn):
+    """The cnn detector on the ONNX networks (same outputs as with torch, no torch import)."""
+
+    def __init__(self, landmark_ids, networks: OnnxNetworks, meta: dict, options: dict):
+        super().__init__(landmark_ids, meta, options)
+        self.networks = networks
+
+    def locator_output(self, image_bgr: np.ndarray) -> np.ndarray:
+        return self.networks.locator_output(image_bgr)
+
+    def classifier_probs(self, crops_bgr: np.ndarray) -> np.ndarray:
+        return self.networks.classifier_probs(crops_bgr)
 
 
 def _clip(boxes: np.ndarray, width: int, height: int) -> np.ndarray:

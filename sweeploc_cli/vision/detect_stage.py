@@ -53,8 +53,11 @@ class DetectorStage(Stage):
 
         module = family_module(self.family)
         weights = self.conf.get("weights")
-        folder = None if weights else self._info(ctx).folder
-        cache_key = (self.family, str(weights or folder), repr(sorted(self.options().items())))
+        info = None if weights else self._info(ctx)
+        folder = None if info is None else info.folder
+        # keyed by the build key too: a detector retrained into the same folder is reloaded
+        where = str(weights) if weights else f"{folder}@{info.key}"
+        cache_key = (self.family, where, repr(sorted(self.options().items())))
         if cache_key not in _LOADED:
             _LOADED[cache_key] = module.load(
                 folder or Path(weights).parent, list(ctx.build.landmark_ids), self.options()

@@ -49,6 +49,17 @@ SLOW_VARIANTS = {"sift+framewise"}  # run on --framewise-queries queries only
 KEY_BOX_GROW = 0.25  # a key box counts as a landmark if its centre is in a truth box grown so
 
 
+def landmarks_in_video(truth: dict, min_box_px: float = 12.0, min_visible: float = 0.5) -> int:
+    """T of paper 7.1: landmarks that a detector could find in some frame (as the oracle)."""
+    seen = {
+        board["landmark"]
+        for frame in truth["frames"]
+        for board in frame["landmarks"]
+        if min(board["box_xywh"][2:]) >= min_box_px and board["visible_fraction"] >= min_visible
+    }
+    return len(seen)
+
+
 def keyframe_hits(identify: dict, truth: dict) -> int:
     """tp of paper 7.1: key frames whose ROI holds a real landmark (each landmark once)."""
     frames = truth["frames"]
@@ -100,7 +111,9 @@ def run_query(args) -> list[dict]:
                 "keyframe_precision": hits / len(identify["observations"])
                 if identify["observations"]
                 else None,
-                "keyframe_recall": hits / len(true_sequence) if true_sequence else None,
+                "keyframe_recall": hits / in_video
+                if (in_video := landmarks_in_video(truth))
+                else None,
                 "stage_s": {k: r.elapsed_s for k, r in result.records.items()},
                 "wall_s": wall,
             }
@@ -171,11 +184,13 @@ def speedups(rows: list[dict]) -> dict:
     return out
 
 
-def time_cli(site_dir: Path, queries: list[Path], detector: str) -> dict:
+def time_cli(site_dir: Path, queries: list[Path], detector: str) -> dict | None:
     """`sweeploc locate` as a user runs it: fresh process, fresh run folder, one at a time.
 
     Peak memory is the child's own maximum resident set (os.wait4 reports it per process).
     """
+    if not queries:
+        return None
     walls, rss = [], []
     for q in queries:
         work = CACHE / "cli-runs" / f"{detector}-{q.name}-{time.time_ns()}"

@@ -151,15 +151,7 @@ def build_site_cmd(
     with progress_bar() as bar:
         report = _step_reporter(bar)
         folder, reused = build_site(loaded, None, sweeps, grid_step_m, seed, force, report)
-        survey_task = None
-
-        def survey_advance(k):
-            nonlocal survey_task
-            if survey_task is None:
-                total = survey_per_landmark * len(loaded.landmarks)
-                survey_task = bar.add_task("survey photos", total=total)
-            bar.advance(survey_task, k)
-
+        survey_advance = _survey_reporter(bar, survey_per_landmark * len(loaded.landmarks))
         detectors = build_vision(
             loaded, folder, families, survey_per_landmark, seed, force,
             _RichBuildProgress(bar), survey_advance,
@@ -191,6 +183,19 @@ def _step_reporter(bar):
         bar.update(tasks[step], completed=done)
 
     return report
+
+
+def _survey_reporter(bar, total: int):
+    """advance(k) for the survey's photos; the bar appears only if a survey is rendered."""
+    task = None
+
+    def advance(k):
+        nonlocal task
+        if task is None:
+            task = bar.add_task("survey photos", total=total)
+        bar.advance(task, k)
+
+    return advance
 
 
 class _RichBuildProgress:
@@ -304,11 +309,11 @@ def _build_if_needed(site: Path, choices, registry) -> None:
         if folder is None:
             folder, _ = build_site(loaded, progress=report)
         if family:
-            survey_task = bar.add_task("survey photos (if needed)", total=None)
+            total = DEFAULT_SURVEY_PER_LANDMARK * len(loaded.landmarks)
             build_vision(
                 loaded, folder, [family], DEFAULT_SURVEY_PER_LANDMARK,
                 progress=_RichBuildProgress(bar),
-                survey_progress=lambda k: bar.advance(survey_task, k),
+                survey_progress=_survey_reporter(bar, total),
             )  # fmt: skip
 
 

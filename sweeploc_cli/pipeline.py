@@ -20,13 +20,13 @@ from .stages import KINDS, Artifact, Stage
 
 log = logging.getLogger(__name__)
 
-# The preferred implementation per kind, best first; the first one installed is the default.
-# The oracle is never a default: it reads ground truth.
 # Frames larger than this (long side) are shrunk as they are read: the detectors work at
 # about 800x600 (the paper's resolution), and a 4K clip would only cost time and memory.
 WORKING_MAX_SIDE_PX = 1024
 MIN_SWEEP_S = 1.0  # shorter clips cannot turn past two landmarks
 
+# The preferred implementation per kind, best first; the first one installed is the default.
+# The oracle is never a default: it reads ground truth.
 PREFERRED = {
     "detect": ("cnn", "sift"),
     "track": ("kcf", "iou"),

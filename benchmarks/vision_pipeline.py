@@ -49,19 +49,18 @@ SLOW_VARIANTS = {"sift+framewise"}  # run on --framewise-queries queries only
 KEY_BOX_GROW = 0.25  # a key box counts as a landmark if its centre is in a truth box grown so
 
 
-def landmarks_in_video(truth: dict, min_box_px: float = 12.0, min_visible: float = 0.5) -> int:
+def landmarks_in_video(truth: dict, min_box_px: float = 12.0, min_visible: float = 0.5) -> set:
     """T of paper 7.1: landmarks that a detector could find in some frame (as the oracle)."""
-    seen = {
+    return {
         board["landmark"]
         for frame in truth["frames"]
         for board in frame["landmarks"]
         if min(board["box_xywh"][2:]) >= min_box_px and board["visible_fraction"] >= min_visible
     }
-    return len(seen)
 
 
-def keyframe_hits(identify: dict, truth: dict) -> int:
-    """tp of paper 7.1: key frames whose ROI holds a real landmark (each landmark once)."""
+def keyframe_hits(identify: dict, truth: dict) -> set:
+    """tp of paper 7.1: the landmarks whose board holds a key frame's ROI (each once)."""
     frames = truth["frames"]
     found = set()
     for obs in identify["observations"]:
@@ -73,7 +72,7 @@ def keyframe_hits(identify: dict, truth: dict) -> int:
             if bx - gx <= cx <= bx + bw + gx and by - gy <= cy <= by + bh + gy:
                 found.add(board["landmark"])
                 break
-    return len(found)
+    return found
 
 
 def run_query(args) -> list[dict]:
@@ -108,10 +107,11 @@ def run_query(args) -> list[dict]:
                 "identification": lcs_length(true_sequence, found) / len(true_sequence)
                 if true_sequence
                 else None,
-                "keyframe_precision": hits / len(identify["observations"])
+                "keyframe_precision": len(hits) / len(identify["observations"])
                 if identify["observations"]
                 else None,
-                "keyframe_recall": hits / in_video
+                # a far board found below 12 px is a hit for precision, not for recall
+                "keyframe_recall": len(hits & in_video) / len(in_video)
                 if (in_video := landmarks_in_video(truth))
                 else None,
                 "stage_s": {k: r.elapsed_s for k, r in result.records.items()},

@@ -28,32 +28,12 @@ from pathlib import Path
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
+from pipeline_accuracy import lcs_length  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 DATASET = REPO / "benchmarks" / ".cache" / "food_plaza-50-seed1"
 SITE = REPO / "site_packs" / "food_plaza"
 MIN_VISIBLE, MIN_BOX_PX, GAP_FRAMES = 0.5, 12.0, 5  # what detect=oracle can see (its defaults)
-
-
-def registry():
-    from sweeploc_cli.plugins import stage_registry
-
-    reg = stage_registry()
-    if "kcf" not in reg.names("track"):  # not installed as an entry point yet
-        from sweeploc_plugins.track_kcf import KcfTracker
-
-        reg.register(KcfTracker)
-    return reg
-
-
-def lcs_length(a: list, b: list) -> int:
-    table = np.zeros((len(a) + 1, len(b) + 1), int)
-    for i, x in enumerate(a, 1):
-        for j, y in enumerate(b, 1):
-            table[i, j] = (
-                table[i - 1, j - 1] + 1 if x == y else max(table[i - 1, j], table[i, j - 1])
-            )
-    return int(table[-1, -1])
 
 
 def iou(a, b) -> float:
@@ -125,8 +105,9 @@ def track_quality(track, truth: dict) -> dict:
 def run_query(args) -> list[dict]:
     query_dir, confusions, kcf_conf, with_every = args
     from sweeploc_cli.pipeline import Query, open_context, resolve_selection, run_pipeline
+    from sweeploc_cli.plugins import stage_registry
 
-    reg = registry()
+    reg = stage_registry()
     truth = json.loads((query_dir / "truth.json").read_text())
     true_sequence = [e["landmark"] for e in truth["landmark_sequence"]]
     ctx = open_context(Query(SITE, query_dir / "video.mp4", query_dir / "compass.csv"))

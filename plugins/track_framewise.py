@@ -7,12 +7,10 @@ as track=iou links them.
 
 from __future__ import annotations
 
-import numpy as np
-
 from sweeploc_cli.errors import InputError
 from sweeploc_cli.hookspecs import hookimpl
 from sweeploc_cli.stages import Artifact
-from sweeploc_cli.vision.detect_stage import detector_for
+from sweeploc_cli.vision.detect_stage import detect_on_frames, detector_for
 from sweeploc_plugins.track_iou import IouTracker
 
 
@@ -31,28 +29,20 @@ class FramewiseTracker(IouTracker):
                 "track=iou"
             )
         delta = float(detect.data["detector_conf"].get("delta", 0.5))
-        frame_index, boxes, probs = [], [], []
-        frames_read = 0
-        for index, _, image in ctx.frames():
-            frames_read += 1
-            b, p = detector.detect(image)
-            keep = (1.0 - p[:, -1]) >= delta
-            frame_index += [index] * int(keep.sum())
-            boxes.append(b[keep])
-            probs.append(p[keep])
-        k1 = detector.num_classes
-        probs_array = np.concatenate(probs) if probs else np.zeros((0, k1), np.float32)
+        arrays = detect_on_frames(detector, ctx.frames(), delta)
+        frames_read = list(range(ctx.video.info.frame_count))  # frames() reads them all
         every_frame = Artifact(
-            data={**detect.data, "frames_processed": list(range(frames_read))},
-            arrays={
-                "frame_index": np.asarray(frame_index, np.int32),
-                "box_xywh": np.concatenate(boxes) if boxes else np.zeros((0, 4), np.float32),
-                "probs": probs_array.astype(np.float32),
-                "score": (1.0 - probs_array[:, -1]).astype(np.float32),
+            data={
+                **detect.data,
+                "frames_processed": frames_read,
+                "detections": len(arrays["score"]),
             },
+            arrays=arrays,
         )
         linked = super().run(ctx, {**upstream, "detect": every_frame})
-        linked.data.update(tracker=self.name, roi_probs="detector", frames_detected=frames_read)
+        linked.data.update(
+            tracker=self.name, roi_probs="detector", frames_detected=len(frames_read)
+        )
         return linked
 
 

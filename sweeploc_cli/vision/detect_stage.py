@@ -79,17 +79,8 @@ class DetectorStage(Stage):
 
     def run(self, ctx, upstream) -> Artifact:
         detector = self.detector(ctx)
-        k1 = detector.num_classes
         frames = self.start_frames(ctx)
-        delta = float(self.conf["delta"])
-        frame_index, boxes, probs = [], [], []
-        for index, _, image in ctx.frames(frames):
-            b, p = detector.detect(image)
-            keep = (1.0 - p[:, -1]) >= delta
-            frame_index += [index] * int(keep.sum())
-            boxes.append(b[keep])
-            probs.append(p[keep])
-        probs_array = np.concatenate(probs).astype(np.float32) if probs else np.zeros((0, k1))
+        arrays = detect_on_frames(detector, ctx.frames(frames), float(self.conf["delta"]))
         return Artifact(
             data={
                 "detector": self.name,
@@ -99,17 +90,30 @@ class DetectorStage(Stage):
                 "background_column": True,
                 "frames_processed": frames,
                 "frame_count": int(ctx.video.info.frame_count),
-                "detections": len(frame_index),
+                "detections": len(arrays["score"]),
             },
-            arrays={
-                "frame_index": np.asarray(frame_index, np.int32),
-                "box_xywh": (
-                    np.concatenate(boxes).astype(np.float32) if boxes else np.zeros((0, 4))
-                ).astype(np.float32),
-                "score": (1.0 - probs_array[:, -1]).astype(np.float32),
-                "probs": probs_array.astype(np.float32),
-            },
+            arrays=arrays,
         )
+
+
+def detect_on_frames(detector, frames, delta: float) -> dict[str, np.ndarray]:
+    """The detect artifact's arrays: `detector` on each (index, t, frame), ROIs below delta
+    (1 - background probability) dropped."""
+    frame_index, boxes, probs = [], [], []
+    for index, _, image in frames:
+        b, p = detector.detect(image)
+        keep = (1.0 - p[:, -1]) >= delta
+        frame_index += [index] * int(keep.sum())
+        boxes.append(b[keep])
+        probs.append(p[keep])
+    k1 = detector.num_classes
+    probs_array = np.concatenate(probs) if probs else np.zeros((0, k1), np.float32)
+    return {
+        "frame_index": np.asarray(frame_index, np.int32),
+        "box_xywh": (np.concatenate(boxes) if boxes else np.zeros((0, 4))).astype(np.float32),
+        "score": (1.0 - probs_array[:, -1]).astype(np.float32),
+        "probs": probs_array.astype(np.float32),
+    }
 
 
 def detector_for(ctx, detect_artifact):

@@ -152,7 +152,7 @@ def main() -> None:
     parser.add_argument("--set", action="append", default=[], metavar="PARAM=JSON")
     args = parser.parse_args()
 
-    from sweeploc_cli.site import load_site
+    from sweeploc_cli.models.site import load_site
     from sweeploc_cli.vision import cnn_detector
     from sweeploc_cli.vision.survey_data import SurveyData
 

@@ -38,7 +38,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from sweeploc_cli.artifacts import write_json_atomic
+from sweeploc_cli.core.files import write_json_atomic
 from sweeploc_cli.errors import InputError
 
 DATASET_SCHEMA = "sweeploc.dataset"
@@ -183,8 +183,8 @@ def rerender_clip(source: dict[str, Path], out: Path, site_folder: str, override
     """The query simulated again at its own position and seed with `overrides` changed (the
     simulator draws each part of a clip from its own seed, so e.g. pedestrians=0 keeps the
     sweep, the compass errors and the lighting)."""
+    from sweeploc_cli.models.site import load_site
     from sweeploc_cli.sim.clip import SimParams, simulate_clip
-    from sweeploc_cli.site import load_site
 
     truth = json.loads(source["truth"].read_text())
     names = {f.name for f in fields(SimParams)}
@@ -200,7 +200,7 @@ def rerender_clip(source: dict[str, Path], out: Path, site_folder: str, override
 def _copy_frames(src: Path, dst: Path, start: int, count: int | None, fps: float, size) -> int:
     """Frames [start, start + count) of src (all when count is None), resized to `size`
     if given, encoded into dst as the simulator encodes (mp4v)."""
-    from sweeploc_cli.sim.video import VideoSink
+    from sweeploc_cli.sim.video_writer import VideoSink
 
     capture = cv2.VideoCapture(str(src))
     if not capture.isOpened():

@@ -22,8 +22,8 @@ def noaug_weights(cfg) -> Path:
     import shutil
     import tempfile
 
-    from sweeploc_cli.build import load_site_build
-    from sweeploc_cli.site import load_site
+    from sweeploc_cli.models.site import load_site
+    from sweeploc_cli.sitebuild.tables import load_site_build
     from sweeploc_cli.vision import cnn_detector
     from sweeploc_cli.vision.survey_data import SurveyData
 
@@ -50,7 +50,7 @@ def noaug_weights(cfg) -> Path:
 
 
 def _survey_folder(site, build) -> Path:
-    from sweeploc_cli.detector_build import current_detector
+    from sweeploc_cli.sitebuild.detectors import current_detector
 
     recorded = Path(current_detector(site, build, "cnn").manifest["survey"])
     return recorded if recorded.is_absolute() else REPO / recorded

@@ -34,10 +34,10 @@ LOCATORS = ("robust", "ga", "de", "mean")
 
 
 def ensure_dataset(site_dir: Path, queries: int, seed: int) -> Path:
-    from sweeploc_cli.build import build_site
+    from sweeploc_cli.models.site import load_site
     from sweeploc_cli.sim.clip import SimParams
-    from sweeploc_cli.sim.dataset import make_dataset
-    from sweeploc_cli.site import load_site
+    from sweeploc_cli.sim.dataset_writer import make_dataset
+    from sweeploc_cli.sitebuild.tables import build_site
 
     site = load_site(site_dir)
     folder, reused = build_site(site)
@@ -52,9 +52,9 @@ def ensure_dataset(site_dir: Path, queries: int, seed: int) -> Path:
 def run_query(args) -> list[dict]:
     """Every variant on one query (the shared upstream stages run once, then come from cache)."""
     site_dir, query_dir, confusions = args
-    from sweeploc_cli.pipeline import Query, open_context, resolve_selection, run_pipeline
-    from sweeploc_cli.plugins import stage_registry
-    from sweeploc_cli.workspace import Workspace
+    from sweeploc_cli.core.pipeline import Query, open_context, resolve_selection, run_pipeline
+    from sweeploc_cli.core.registry import stage_registry
+    from sweeploc_cli.core.workspace import Workspace
 
     registry = stage_registry()
     truth = json.loads((query_dir / "truth.json").read_text())
@@ -109,9 +109,9 @@ def time_stages(site_dir: Path, queries: list[Path], confusion: float, repeats: 
     The accuracy pass runs queries in parallel, so its stage times include contention; this
     pass times one stage at a time on the cached upstream artifacts.
     """
-    from sweeploc_cli.pipeline import Query, open_context, resolve_selection, run_pipeline
-    from sweeploc_cli.plugins import stage_registry
-    from sweeploc_cli.workspace import Workspace
+    from sweeploc_cli.core.pipeline import Query, open_context, resolve_selection, run_pipeline
+    from sweeploc_cli.core.registry import stage_registry
+    from sweeploc_cli.core.workspace import Workspace
 
     registry = stage_registry()
     times: dict[str, list[float]] = {}

@@ -23,9 +23,9 @@ import cv2  # noqa: E402
 
 cv2.setNumThreads(1)
 
+from sweeploc_cli.models.site import load_site  # noqa: E402
 from sweeploc_cli.sim.clip import SimParams, simulate_clip  # noqa: E402
 from sweeploc_cli.sim.scene import scene_for  # noqa: E402
-from sweeploc_cli.site import load_site  # noqa: E402
 
 
 def main(argv=None) -> int:

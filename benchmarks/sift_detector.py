@@ -173,7 +173,7 @@ def parse_sets(pairs: list[str]) -> dict:
 
 
 def main(argv=None) -> int:
-    from sweeploc_cli.site import load_site
+    from sweeploc_cli.models.site import load_site
     from sweeploc_cli.vision import sift_detector
     from sweeploc_cli.vision.survey_data import SurveyData
 

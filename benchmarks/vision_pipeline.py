@@ -55,9 +55,9 @@ SLOW_VARIANTS = {"sift+framewise"}  # run on --framewise-queries queries only
 
 def run_query(args) -> list[dict]:
     site_dir, query_dir, variants = args
-    from sweeploc_cli.pipeline import Query, open_context, resolve_selection, run_pipeline
-    from sweeploc_cli.plugins import stage_registry
-    from sweeploc_cli.workspace import Workspace
+    from sweeploc_cli.core.pipeline import Query, open_context, resolve_selection, run_pipeline
+    from sweeploc_cli.core.registry import stage_registry
+    from sweeploc_cli.core.workspace import Workspace
 
     registry = stage_registry()
     truth = json.loads((query_dir / "truth.json").read_text())
@@ -193,8 +193,8 @@ def import_overhead() -> float:
 
 
 def build_times(site_dir: Path) -> dict:
-    from sweeploc_cli.build import load_site_build
-    from sweeploc_cli.site import load_site
+    from sweeploc_cli.models.site import load_site
+    from sweeploc_cli.sitebuild.tables import load_site_build
 
     build = load_site_build(load_site(site_dir))
     return {

@@ -13,10 +13,12 @@ import logging
 
 import numpy as np
 
+from sweeploc_cli.core.hookspecs import hookimpl
+from sweeploc_cli.core.stage import Artifact, Stage
 from sweeploc_cli.errors import InputError
-from sweeploc_cli.filter_common import read_identify, resolve_direction
-from sweeploc_cli.hookspecs import hookimpl
-from sweeploc_cli.locate_result import (
+from sweeploc_cli.geometry.triangulation import bearings_deg, wrap_deg
+from sweeploc_cli.stagekit.filter_input import read_identify, resolve_direction
+from sweeploc_cli.stagekit.locate_result import (
     Locator,
     failure,
     location_result,
@@ -24,8 +26,6 @@ from sweeploc_cli.locate_result import (
     snap_to_accessible,
     usable_sightings,
 )
-from sweeploc_cli.stages import Artifact, Stage
-from sweeploc_cli.triangulation import bearings_deg, wrap_deg
 
 log = logging.getLogger(__name__)
 DATABASE_SETTINGS = ("per_landmark", "seed")

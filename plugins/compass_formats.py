@@ -1,7 +1,7 @@
 """The built-in compass-log formats, registered through the hook like any plugin's."""
 
-from sweeploc_cli.compass import BUILTIN_FORMATS
-from sweeploc_cli.hookspecs import hookimpl
+from sweeploc_cli.core.hookspecs import hookimpl
+from sweeploc_cli.models.compass import BUILTIN_FORMATS
 
 
 @hookimpl

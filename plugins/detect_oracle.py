@@ -18,10 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
+from sweeploc_cli.core.hookspecs import hookimpl
+from sweeploc_cli.core.stage import Artifact, Stage
 from sweeploc_cli.errors import InputError
-from sweeploc_cli.hookspecs import hookimpl
-from sweeploc_cli.stages import Artifact, Stage
-from sweeploc_cli.truth_file import read_clip_truth
+from sweeploc_cli.models.clip_truth import read_clip_truth
 
 log = logging.getLogger(__name__)
 APPEARANCE_GAP_FRAMES = 5  # a landmark unseen for longer than this starts a new appearance
@@ -191,7 +191,7 @@ def _confusability(site, ids) -> np.ndarray:
 def _hue_deg(landmark) -> float:
     color = landmark.logo.color
     if not color and landmark.logo.slug:
-        from sweeploc_cli.logos import brand_icon
+        from sweeploc_cli.models.logos import brand_icon
 
         icon = brand_icon(landmark.logo.slug)
         color = f"#{icon.hex}" if icon is not None else None

@@ -7,8 +7,8 @@ features are matched with a ratio test and verified by a RANSAC homography
 
 from __future__ import annotations
 
-from sweeploc_cli.hookspecs import hookimpl
-from sweeploc_cli.vision.detect_stage import DetectorStage
+from sweeploc_cli.core.hookspecs import hookimpl
+from sweeploc_cli.stagekit.detect_stage import DetectorStage
 
 
 class SiftDetectorStage(DetectorStage):

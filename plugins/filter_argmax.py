@@ -6,9 +6,9 @@ import logging
 
 import numpy as np
 
-from sweeploc_cli.filter_common import landmark_sequence, read_identify, resolve_direction
-from sweeploc_cli.hookspecs import hookimpl
-from sweeploc_cli.stages import Artifact, Stage
+from sweeploc_cli.core.hookspecs import hookimpl
+from sweeploc_cli.core.stage import Artifact, Stage
+from sweeploc_cli.stagekit.filter_input import landmark_sequence, read_identify, resolve_direction
 
 log = logging.getLogger(__name__)
 

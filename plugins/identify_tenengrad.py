@@ -24,10 +24,10 @@ import math
 import cv2
 import numpy as np
 
+from sweeploc_cli.core.hookspecs import hookimpl
+from sweeploc_cli.core.stage import Artifact, Stage
 from sweeploc_cli.errors import InputError
-from sweeploc_cli.hookspecs import hookimpl
-from sweeploc_cli.stages import Artifact, Stage
-from sweeploc_cli.vision.detect_stage import detector_for
+from sweeploc_cli.stagekit.detect_stage import detector_for
 
 EPS = 1e-6
 

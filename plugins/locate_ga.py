@@ -12,9 +12,9 @@ from collections.abc import Callable
 
 import numpy as np
 
+from sweeploc_cli.core.hookspecs import hookimpl
 from sweeploc_cli.errors import InputError
-from sweeploc_cli.hookspecs import hookimpl
-from sweeploc_cli.locate_result import (
+from sweeploc_cli.stagekit.locate_result import (
     CompassErrorProblem,
     Locator,
 )

@@ -10,8 +10,15 @@ import logging
 
 import numpy as np
 
-from sweeploc_cli.hookspecs import hookimpl
-from sweeploc_cli.locate_result import (
+from sweeploc_cli.core.hookspecs import hookimpl
+from sweeploc_cli.geometry.triangulation import (
+    bearings_deg,
+    crb_position_covariance,
+    pair_indices,
+    pairwise_intersections,
+    wrap_deg,
+)
+from sweeploc_cli.stagekit.locate_result import (
     Locator,
     crb_or_none,
     failure,
@@ -19,13 +26,6 @@ from sweeploc_cli.locate_result import (
     location_result,
     snap_to_accessible,
     spread_covariance,
-)
-from sweeploc_cli.triangulation import (
-    bearings_deg,
-    crb_position_covariance,
-    pair_indices,
-    pairwise_intersections,
-    wrap_deg,
 )
 
 log = logging.getLogger(__name__)

@@ -28,17 +28,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sweeploc_cli.hookspecs import hookimpl
-from sweeploc_cli.locate_result import (
-    Locator,
-    Sightings,
-    crb_or_none,
-    failure,
-    intersection_records,
-    location_result,
-    snap_to_accessible,
-)
-from sweeploc_cli.triangulation import (
+from sweeploc_cli.core.hookspecs import hookimpl
+from sweeploc_cli.geometry.triangulation import (
     bearing_gradient_rad,
     bearings_deg,
     pair_indices,
@@ -46,6 +37,15 @@ from sweeploc_cli.triangulation import (
     pairwise_intersections,
     weighted_centre,
     wrap_deg,
+)
+from sweeploc_cli.stagekit.locate_result import (
+    Locator,
+    Sightings,
+    crb_or_none,
+    failure,
+    intersection_records,
+    location_result,
+    snap_to_accessible,
 )
 
 log = logging.getLogger(__name__)

@@ -7,10 +7,10 @@ as track=iou links them.
 
 from __future__ import annotations
 
+from sweeploc_cli.core.hookspecs import hookimpl
+from sweeploc_cli.core.stage import Artifact
 from sweeploc_cli.errors import InputError
-from sweeploc_cli.hookspecs import hookimpl
-from sweeploc_cli.stages import Artifact
-from sweeploc_cli.vision.detect_stage import detect_on_frames, detector_for
+from sweeploc_cli.stagekit.detect_stage import detect_on_frames, detector_for
 from sweeploc_plugins.track_iou import IouTracker
 
 

@@ -3,7 +3,7 @@
 The detector ran only on start frames; each detected ROI is tracked forwards and backwards
 with OpenCV's KCF until it leaves the view or is lost (sweeploc_cli/vision/kcf_tracking.py),
 tracks of one board from different start frames become one sequence, and fragments pointing
-the same way are joined at the end (sweeploc_cli/tracks.py). The frames are read once, in
+the same way are joined at the end (sweeploc_cli/stagekit/tracks.py). The frames are read once, in
 order (decoded a few frames ahead by a worker thread), and only `max_backtrack_frames`
 downscaled frames are kept; reading stops once every track has ended after the last
 detection.
@@ -21,10 +21,10 @@ from contextlib import closing
 
 import numpy as np
 
+from sweeploc_cli.core.hookspecs import hookimpl
+from sweeploc_cli.core.stage import Artifact, Stage
 from sweeploc_cli.errors import InputError
-from sweeploc_cli.hookspecs import hookimpl
-from sweeploc_cli.stages import Artifact, Stage
-from sweeploc_cli.tracks import merge_fragments, roi_bearings_deg
+from sweeploc_cli.stagekit.tracks import merge_fragments, roi_bearings_deg
 
 SETTINGS = (
     "scale",
@@ -85,7 +85,7 @@ class KcfTracker(Stage):
         # A track detected again within this many frames of its start (and still on the box)
         # keeps its KCF instead of restarting: detections on every frame stay cheap.
         "reinit_gap_frames": 5,
-        "merge_bearing_deg": 2.0,  # join fragments pointing the same way (sweeploc_cli/tracks.py)
+        "merge_bearing_deg": 2.0,  # join fragments pointing the same way (sweeploc_cli/stagekit/tracks.py)
     }
 
     def run(self, ctx, upstream) -> Artifact:

@@ -2,6 +2,6 @@
 
 __version__ = "0.1.0"
 
-from .hookspecs import hookimpl  # noqa: E402  - what a plugin module decorates its hooks with
+from sweeploc_cli.core.hookspecs import hookimpl  # noqa: E402  - what a plugin module decorates its hooks with
 
 __all__ = ["__version__", "hookimpl"]

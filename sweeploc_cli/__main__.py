@@ -1,3 +1,3 @@
-from .cli import main
+from sweeploc_cli.cli.main import main
 
 main()

@@ -18,7 +18,7 @@ def tiny_site_raw():
 
 @pytest.fixture
 def tiny_site():
-    from sweeploc_cli.site import load_site
+    from sweeploc_cli.models.site import load_site
 
     return load_site(TINY_SITE)
 
@@ -26,8 +26,8 @@ def tiny_site():
 @pytest.fixture(scope="session")
 def built_tiny_site(tmp_path_factory) -> Path:
     """A copy of the tiny site with a fresh (small) build, shared by the tests that only read it."""
-    from sweeploc_cli.build import build_site
-    from sweeploc_cli.site import load_site
+    from sweeploc_cli.models.site import load_site
+    from sweeploc_cli.sitebuild.tables import build_site
 
     folder = tmp_path_factory.mktemp("built-site") / "tiny"
     shutil.copytree(TINY_SITE, folder, ignore=shutil.ignore_patterns("build"))

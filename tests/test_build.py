@@ -7,14 +7,14 @@ import numpy as np
 import pytest
 from conftest import TINY_SITE, run_cli
 
-from sweeploc_cli.build import (
+from sweeploc_cli.errors import InputError
+from sweeploc_cli.models.site import load_site
+from sweeploc_cli.sitebuild.tables import (
     DETECTABLE_MAX_VIEW_ANGLE_DEG,
     DETECTABLE_RANGE_M,
     build_site,
     load_site_build,
 )
-from sweeploc_cli.errors import InputError
-from sweeploc_cli.site import load_site
 
 
 @pytest.fixture

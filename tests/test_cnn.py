@@ -38,8 +38,8 @@ def tiny_build(tmp_path_factory):
     """A cnn detector trained for a few steps on a 12-photo survey of the tiny site."""
     from conftest import TINY_SITE
 
+    from sweeploc_cli.models.site import load_site
     from sweeploc_cli.sim.survey import survey_site
-    from sweeploc_cli.site import load_site
     from sweeploc_cli.vision.survey_data import SurveyData
 
     site = load_site(TINY_SITE)

@@ -5,7 +5,8 @@ import pytest
 from conftest import TINY_SITE
 from scipy.spatial.transform import Rotation
 
-from sweeploc_cli.compass import (
+from sweeploc_cli.errors import InputError
+from sweeploc_cli.models.compass import (
     BUILTIN_FORMATS,
     DEFAULT_SMOOTH_S,
     CompassFormat,
@@ -15,7 +16,6 @@ from sweeploc_cli.compass import (
     has_columns,
     read_compass,
 )
-from sweeploc_cli.errors import InputError
 
 EPOCH_NS = 1_718_030_736_872_695_300  # a Sensor Logger `time` value: Unix nanoseconds
 
@@ -154,8 +154,8 @@ def test_format_for_and_builtin_names():
 
 def test_plugin_registers_builtins_and_a_throwaway_format(tmp_path):
     import sweeploc_plugins.compass_formats as builtin
-    from sweeploc_cli.hookspecs import hookimpl
-    from sweeploc_cli.plugins import compass_formats, new_plugin_manager
+    from sweeploc_cli.core.hookspecs import hookimpl
+    from sweeploc_cli.core.registry import compass_formats, new_plugin_manager
 
     def parse_ms(header, rows):
         t_ms, heading = float_columns(header, rows, "ms", "deg")
@@ -356,8 +356,8 @@ def test_bad_sensorlogger_value_names_the_row(tmp_path):
 
 
 def test_simulated_log_matches_truth_within_compass_error(tmp_path):
+    from sweeploc_cli.models.site import load_site
     from sweeploc_cli.sim.clip import SimParams, simulate_clip
-    from sweeploc_cli.site import load_site
 
     params = SimParams(seed=1, size=(80, 60), duration_s=1.5, sweep_deg=90, pedestrians=0)
     truth = simulate_clip(load_site(TINY_SITE), params, tmp_path)

@@ -7,7 +7,7 @@ import pytest
 from conftest import run_cli
 
 from sweeploc_cli.errors import InputError
-from sweeploc_cli.evaluate.dataset import load_dataset
+from sweeploc_cli.evaluate.dataset_reader import load_dataset
 from sweeploc_cli.evaluate.metrics import (
     identification_accuracy,
     keyframe_precision_recall,
@@ -15,9 +15,9 @@ from sweeploc_cli.evaluate.metrics import (
     summarise,
 )
 from sweeploc_cli.evaluate.variants import PAPER_VARIANTS, parse_variant
+from sweeploc_cli.models.site import load_site
 from sweeploc_cli.sim.clip import SimParams
-from sweeploc_cli.sim.dataset import make_dataset
-from sweeploc_cli.site import load_site
+from sweeploc_cli.sim.dataset_writer import make_dataset
 
 ORACLE = ("--stage", "detect=oracle", "--stage", "track=iou")
 

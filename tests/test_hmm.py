@@ -4,11 +4,11 @@ import json
 import numpy as np
 import pytest
 
-from sweeploc_cli import hmm
-from sweeploc_cli.context import Prior, StageContext
+from sweeploc_cli.core.context import Prior, StageContext
+from sweeploc_cli.core.stage import Artifact
 from sweeploc_cli.errors import InputError
-from sweeploc_cli.site_build import SiteBuild
-from sweeploc_cli.stages import Artifact
+from sweeploc_cli.models import hmm
+from sweeploc_cli.models.site_build import SiteBuild
 from sweeploc_plugins.filter_argmax import ArgmaxFilter
 from sweeploc_plugins.filter_hmm import HmmFilter
 

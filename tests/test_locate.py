@@ -8,11 +8,9 @@ import numpy as np
 import pytest
 from conftest import TINY_SITE, write_site
 
+from sweeploc_cli.core.stage import Artifact
 from sweeploc_cli.errors import InputError
-from sweeploc_cli.site import load_site
-from sweeploc_cli.site_build import SiteBuild
-from sweeploc_cli.stages import Artifact
-from sweeploc_cli.triangulation import (
+from sweeploc_cli.geometry.triangulation import (
     bearing_gradient_rad,
     bearings_deg,
     compass_error_objective,
@@ -24,6 +22,8 @@ from sweeploc_cli.triangulation import (
     pairwise_intersections,
     wrap_deg,
 )
+from sweeploc_cli.models.site import load_site
+from sweeploc_cli.models.site_build import SiteBuild
 from sweeploc_plugins.locate_de import DifferentialEvolutionLocator
 from sweeploc_plugins.locate_ga import GeneticLocator
 from sweeploc_plugins.locate_mean import MeanIntersectionLocator
@@ -395,7 +395,7 @@ def test_result_contract(tiny, locator):
 
 
 def test_stage_runs_through_context_and_registers_by_hook(tiny):
-    from sweeploc_cli.context import StageContext
+    from sweeploc_cli.core.context import StageContext
     from sweeploc_plugins import locate_robust
 
     site, build = tiny
@@ -418,7 +418,7 @@ def test_malformed_observation_is_a_clear_error(tiny):
 
 
 def test_robust_keeps_to_the_prior_disk(square):
-    from sweeploc_cli.context import Prior
+    from sweeploc_cli.core.context import Prior
 
     site, build = square
     truth = np.array([7.3, 11.6])

@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 from conftest import REPO
 
+from sweeploc_cli.models.site import load_site
 from sweeploc_cli.sim.clip import SimParams
-from sweeploc_cli.sim.dataset import make_dataset
-from sweeploc_cli.site import load_site
-from sweeploc_cli.vision.detect_stage import DatabaseSubset, DetectorStage
+from sweeploc_cli.sim.dataset_writer import make_dataset
+from sweeploc_cli.stagekit.detect_stage import DatabaseSubset, DetectorStage
 from sweeploc_cli.vision.detector import LandmarkDetector
 
 ORACLE = ("--stage", "detect=oracle", "--stage", "track=iou")

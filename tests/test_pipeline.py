@@ -9,15 +9,15 @@ import numpy as np
 import pytest
 from conftest import TINY_SITE, run_cli
 
-from sweeploc_cli.build import build_site
+from sweeploc_cli.core.hookspecs import hookimpl
+from sweeploc_cli.core.pipeline import Query, open_context, resolve_selection, run_pipeline
+from sweeploc_cli.core.registry import plugin_manager, stage_registry
+from sweeploc_cli.core.stage import Artifact, Stage
+from sweeploc_cli.core.workspace import Workspace
 from sweeploc_cli.errors import InputError
-from sweeploc_cli.hookspecs import hookimpl
-from sweeploc_cli.pipeline import Query, open_context, resolve_selection, run_pipeline
-from sweeploc_cli.plugins import plugin_manager, stage_registry
+from sweeploc_cli.models.site import load_site
 from sweeploc_cli.sim.clip import SimParams, simulate_clip
-from sweeploc_cli.site import load_site
-from sweeploc_cli.stages import Artifact, Stage
-from sweeploc_cli.workspace import Workspace
+from sweeploc_cli.sitebuild.tables import build_site
 
 TRUE_XY = (3.0, 5.0)
 ORACLE = ("--stage", "detect=oracle")

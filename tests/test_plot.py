@@ -10,8 +10,8 @@ import pytest
 from conftest import TINY_SITE
 
 from sweeploc_cli.errors import InputError
+from sweeploc_cli.models.site import load_site
 from sweeploc_cli.plot import plot_location
-from sweeploc_cli.site import load_site
 
 TRUTH = (3.0, 5.0)
 BIAS_DEG = 2.0

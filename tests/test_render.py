@@ -1,7 +1,7 @@
 import cv2
 import numpy as np
 
-from sweeploc_cli.sim.camera import Intrinsics, heading_of, pixel_rays, rotation
+from sweeploc_cli.geometry.camera import Intrinsics, heading_of, pixel_rays, rotation
 from sweeploc_cli.sim.clip import strip_for_poses
 from sweeploc_cli.sim.frames import MAP_STEP_PX, FrameMaker, Photometry
 from sweeploc_cli.sim.scene import scene_for

@@ -8,8 +8,8 @@ import pytest
 from conftest import TINY_SITE
 
 from sweeploc_cli.errors import InputError
+from sweeploc_cli.models.site import load_site
 from sweeploc_cli.sim.signboards import make_signboard
-from sweeploc_cli.site import load_site
 from sweeploc_cli.vision import detector, sift_detector
 from sweeploc_cli.vision.survey_data import SurveyData
 

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from conftest import TINY_SITE, run_cli
 
-from sweeploc_cli.logos import hex_to_bgr
+from sweeploc_cli.models.logos import hex_to_bgr
 from sweeploc_cli.sim.clip import SimParams, simulate_clip
 from sweeploc_cli.sim.compass_model import CompassModel, CompassParams
 
@@ -28,7 +28,7 @@ def read_frames(path):
 
 @pytest.fixture(scope="module")
 def clip(tmp_path_factory):
-    from sweeploc_cli.site import load_site
+    from sweeploc_cli.models.site import load_site
 
     out = tmp_path_factory.mktemp("clip")
     params = SimParams(at=(4.0, 5.0), seed=3, start_deg=330, sweep_deg=60, direction="cw", **SMALL)

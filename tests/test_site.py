@@ -5,7 +5,7 @@ import pytest
 from conftest import REPO, TINY_SITE, run_cli, write_site
 
 from sweeploc_cli.errors import SiteError
-from sweeploc_cli.site import check_site, load_site
+from sweeploc_cli.models.site import check_site, load_site
 
 
 def problems_of(tmp_path, raw):

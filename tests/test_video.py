@@ -7,9 +7,9 @@ import pytest
 from conftest import TINY_SITE
 
 from sweeploc_cli.errors import InputError
+from sweeploc_cli.models.site import load_site
+from sweeploc_cli.models.video_source import VideoSource
 from sweeploc_cli.sim.clip import SimParams, simulate_clip
-from sweeploc_cli.site import load_site
-from sweeploc_cli.video import VideoSource
 
 
 @pytest.fixture(scope="module")

@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 from conftest import TINY_SITE
 
-from sweeploc_cli.build import build_site, build_vision, load_site_build
-from sweeploc_cli.detector_build import current_detector
 from sweeploc_cli.errors import InputError
-from sweeploc_cli.site import load_site
-from sweeploc_cli.video import VideoSource
+from sweeploc_cli.models.site import load_site
+from sweeploc_cli.models.video_source import VideoSource
+from sweeploc_cli.sitebuild.detectors import current_detector
+from sweeploc_cli.sitebuild.tables import build_site, build_vision, load_site_build
 from sweeploc_cli.vision import detector as detector_module
 from sweeploc_cli.vision.schedule import start_frames
 from sweeploc_cli.vision.survey_data import SurveyData
@@ -180,12 +180,12 @@ class _BlindDetector(detector_module.LandmarkDetector):
 def test_a_video_without_landmarks_is_not_localized_with_the_reason(
     site_copy, counting_family, tmp_path
 ):
-    from sweeploc_cli.hookspecs import hookimpl
-    from sweeploc_cli.pipeline import Query, open_context, resolve_selection, run_pipeline
-    from sweeploc_cli.plugins import plugin_manager, stage_registry
+    from sweeploc_cli.core.hookspecs import hookimpl
+    from sweeploc_cli.core.pipeline import Query, open_context, resolve_selection, run_pipeline
+    from sweeploc_cli.core.registry import plugin_manager, stage_registry
+    from sweeploc_cli.core.workspace import Workspace
     from sweeploc_cli.sim.clip import SimParams, simulate_clip
-    from sweeploc_cli.vision.detect_stage import DetectorStage
-    from sweeploc_cli.workspace import Workspace
+    from sweeploc_cli.stagekit.detect_stage import DetectorStage
 
     sys.modules["counting_family"].load = lambda folder, ids, options: _BlindDetector(ids)
 

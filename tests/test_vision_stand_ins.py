@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 from conftest import TINY_SITE
 
-from sweeploc_cli.site import load_site
-from sweeploc_cli.tracks import merge_fragments
+from sweeploc_cli.models.site import load_site
+from sweeploc_cli.stagekit.tracks import merge_fragments
 from sweeploc_plugins.detect_oracle import OracleDetector, _confusion_targets
 from sweeploc_plugins.identify_tenengrad import _eta, tenengrad
 

@@ -10,8 +10,8 @@ from __future__ import annotations
 import hashlib
 from pathlib import Path
 
-from ..errors import InputError
-from ..truth_file import read_clip_truth
+from sweeploc_cli.errors import InputError
+from sweeploc_cli.models.clip_truth import read_clip_truth
 
 
 def truth_path(configured, video_path, stage: str) -> Path:

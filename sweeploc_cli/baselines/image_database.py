@@ -24,9 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..artifacts import write_npz_atomic
-from ..errors import InputError
-from .features import Features
+from sweeploc_cli.baselines.features import Features
+from sweeploc_cli.core.files import write_npz_atomic
+from sweeploc_cli.errors import InputError
 
 log = logging.getLogger(__name__)
 
@@ -95,7 +95,7 @@ class ImageDatabase:
     def index(self):
         """The descriptor index over the benchmark photos (built once per process)."""
         if "index" not in self._cache:
-            from .descriptor_index import DescriptorIndex
+            from sweeploc_cli.baselines.descriptor_index import DescriptorIndex
 
             rows = np.flatnonzero(self.benchmark[self.image_of_descriptor()])
             self._cache["index_rows"] = rows
@@ -108,7 +108,7 @@ class ImageDatabase:
 
 def survey_source(site, build) -> tuple[Path, str]:
     """(survey folder, sha256 of annotations.json): the site's own survey or the rendered one."""
-    from ..detector_build import ensure_survey
+    from sweeploc_cli.sitebuild.detectors import ensure_survey
 
     folder, rendered = ensure_survey(
         site, build.site_hash, Path(build.folder), SURVEY_PER_LANDMARK, SURVEY_SEED
@@ -183,8 +183,7 @@ def ensure_database(name: str, site, build, overrides: dict | None = None) -> Im
 
 def build_database(name, site, build, params, survey_folder, key, path) -> Path:
     """Compute the database and write it atomically to `path`; returns path."""
-    from ..vision.survey_data import SurveyData
-    from .training_set import (
+    from sweeploc_cli.baselines.training_set import (
         no_viewpoints_message,
         photo_features,
         sextant_benchmarks,
@@ -192,6 +191,7 @@ def build_database(name, site, build, params, survey_folder, key, path) -> Path:
         training_photos,
         viewpoint_xy,
     )
+    from sweeploc_cli.vision.survey_data import SurveyData
 
     started = time.perf_counter()
     landmark_ids = list(build.landmark_ids)

@@ -17,8 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .benchmark_selection import landmark_ratio_test
-from .features import Features, ratio_matches, scale_ratio, verified_inliers
+from sweeploc_cli.baselines.benchmark_selection import landmark_ratio_test
+from sweeploc_cli.baselines.features import Features, ratio_matches, scale_ratio, verified_inliers
 
 BOX_MARGIN = 0.1  # a point this share of the box size outside it still counts as on the board
 

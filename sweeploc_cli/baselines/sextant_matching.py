@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .features import Features, ratio_matches, verified_inliers
+from sweeploc_cli.baselines.features import Features, ratio_matches, verified_inliers
 
 
 def rank_landmarks(

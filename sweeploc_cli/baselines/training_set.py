@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .features import Features, crop_features, sift_features
+from sweeploc_cli.baselines.features import Features, crop_features, sift_features
 
 SELECTION_NEIGHBOURS = 16  # k-NN per descriptor when scoring photos against each other
 
@@ -127,8 +127,8 @@ def _coco_ids(survey_folder) -> dict[str, int]:
 
 
 def sextant_benchmarks(arrays: dict, landmarks: np.ndarray, params: dict) -> np.ndarray:
-    from .benchmark_selection import select_benchmarks, similarity_matrix
-    from .descriptor_index import DescriptorIndex
+    from sweeploc_cli.baselines.benchmark_selection import select_benchmarks, similarity_matrix
+    from sweeploc_cli.baselines.descriptor_index import DescriptorIndex
 
     descriptors = arrays["descriptors"]
     image_of = np.repeat(np.arange(len(landmarks)), np.diff(arrays["image_start"]))

@@ -8,9 +8,9 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from .. import __version__
-from ..artifacts import write_json_atomic
-from .metrics import error_cdf, summarise
+from sweeploc_cli import __version__
+from sweeploc_cli.core.files import write_json_atomic
+from sweeploc_cli.evaluate.metrics import error_cdf, summarise
 
 SCHEMA = "sweeploc.report"
 SCHEMA_VERSION = 1
@@ -131,7 +131,7 @@ def plot_error_cdf(report: dict, path: Path) -> Path:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    from ..plot import save_figure_atomically
+    from sweeploc_cli.plot import save_figure_atomically
 
     fig = Figure(figsize=(6.4, 4.4), dpi=100)
     FigureCanvasAgg(fig)

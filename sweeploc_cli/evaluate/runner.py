@@ -16,10 +16,14 @@ from dataclasses import dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
 
-from ..artifacts import write_json_atomic
-from ..errors import SweepLocError
-from .dataset import DatasetQuery
-from .metrics import identification_accuracy, keyframe_precision_recall, position_error_m
+from sweeploc_cli.core.files import write_json_atomic
+from sweeploc_cli.errors import SweepLocError
+from sweeploc_cli.evaluate.dataset_reader import DatasetQuery
+from sweeploc_cli.evaluate.metrics import (
+    identification_accuracy,
+    keyframe_precision_recall,
+    position_error_m,
+)
 
 log = logging.getLogger(__name__)
 
@@ -92,7 +96,7 @@ def _tell(progress, query_id: str, rows: dict) -> None:
 
 def evaluate_query(plan: EvalPlan, query: DatasetQuery) -> dict:
     """{variant: row} for one query; a problem becomes the rows' `error`, never an exception."""
-    from ..pipeline import Query, open_context
+    from sweeploc_cli.core.pipeline import Query, open_context
 
     try:
         ctx = open_context(Query(plan.site, query.video, query.compass))
@@ -123,9 +127,9 @@ def failed_row(query_id: str, variant: str, reason: str) -> dict:
 
 
 def _run_variant(plan: EvalPlan, ctx, query: DatasetQuery, name: str, selection, scale) -> dict:
-    from ..pipeline import check_stage_inputs, run_pipeline
-    from ..plugins import stage_registry
-    from ..workspace import Workspace
+    from sweeploc_cli.core.pipeline import check_stage_inputs, run_pipeline
+    from sweeploc_cli.core.registry import stage_registry
+    from sweeploc_cli.core.workspace import Workspace
 
     registry = stage_registry()
     workspace = Workspace(plan.runs_dir() / query.id)
@@ -173,7 +177,7 @@ def query_row(query: DatasetQuery, variant: str, result, scale: float = 1.0) -> 
 
 
 def _plot_query(plan: EvalPlan, ctx, query: DatasetQuery, name: str, result) -> None:
-    from ..plot import plot_location
+    from sweeploc_cli.plot import plot_location
 
     location = dict(result.artifacts["locate"].data)
     path = plan.report_dir / "plots" / f"{query.id}-{name}.png"

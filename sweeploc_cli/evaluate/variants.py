@@ -11,8 +11,8 @@ import json
 import re
 from dataclasses import dataclass, field
 
-from ..errors import InputError
-from ..stages import KINDS
+from sweeploc_cli.core.stage import KINDS
+from sweeploc_cli.errors import InputError
 
 NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]*$")  # also a folder and a JSON key
 

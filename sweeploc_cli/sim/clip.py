@@ -10,17 +10,17 @@ from pathlib import Path
 import numpy as np
 import shapely
 
-from .. import __version__
-from ..artifacts import staged_output, write_json_atomic
-from ..errors import InputError
-from .camera import Intrinsics
-from .compass_model import CompassModel, CompassParams
-from .frames import FrameMaker, random_photometry
-from .pedestrians import spawn_pedestrians
-from .scene import scene_for
-from .sweep import Sweep, random_sweep_params
-from .truth import Pose, candidate_boards, landmark_sequence, visible_boards
-from .video import VideoSink
+from sweeploc_cli import __version__
+from sweeploc_cli.core.files import staged_output, write_json_atomic
+from sweeploc_cli.errors import InputError
+from sweeploc_cli.geometry.camera import Intrinsics
+from sweeploc_cli.sim.compass_model import CompassModel, CompassParams
+from sweeploc_cli.sim.frames import FrameMaker, random_photometry
+from sweeploc_cli.sim.pedestrians import spawn_pedestrians
+from sweeploc_cli.sim.scene import scene_for
+from sweeploc_cli.sim.sweep import Sweep, random_sweep_params
+from sweeploc_cli.sim.truth import Pose, candidate_boards, landmark_sequence, visible_boards
+from sweeploc_cli.sim.video_writer import VideoSink
 
 TRUTH_SCHEMA = "sweeploc.truth"
 TRUTH_VERSION = 1
@@ -209,7 +209,7 @@ def simulate_clip(site, params: SimParams, out_dir: Path, progress=None) -> dict
 
 
 def strip_for_poses(scene, maker, poses, blur_px):
-    from .strip import render_strip
+    from sweeploc_cli.sim.strip import render_strip
 
     headings, tans = [], []
     for pose in poses:

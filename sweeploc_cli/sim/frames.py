@@ -15,8 +15,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .camera import Intrinsics, heading_of, pixel_rays, rotation
-from .pedestrians import draw_people
+from sweeploc_cli.geometry.camera import Intrinsics, heading_of, pixel_rays, rotation
+from sweeploc_cli.sim.pedestrians import draw_people
 
 MAP_STEP_PX = 4
 

@@ -13,9 +13,9 @@ import shapely
 from scipy.signal import fftconvolve
 from shapely.geometry import Point
 
-from . import textures
-from .atlas import TextureAtlas
-from .signboards import make_signboard
+from sweeploc_cli.sim import textures
+from sweeploc_cli.sim.atlas import TextureAtlas
+from sweeploc_cli.sim.signboards import make_signboard
 
 SIGN_STANDOFF_M = 0.03  # boards stand this far proud of their wall
 LIGHTMAP_CELL_M = 0.5

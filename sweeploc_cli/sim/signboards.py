@@ -8,7 +8,7 @@ import zlib
 import cv2
 import numpy as np
 
-from ..logos import hex_to_bgr, render_logo
+from sweeploc_cli.models.logos import hex_to_bgr, render_logo
 
 BOARD_WIDTH_PX = 512
 

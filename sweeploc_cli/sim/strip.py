@@ -17,8 +17,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .atlas import LEVELS
-from .raycast import cast_signs, cast_walls
+from sweeploc_cli.sim.atlas import LEVELS
+from sweeploc_cli.sim.raycast import cast_signs, cast_walls
 
 FAR_M = 1e4
 SIGN_GLOW = 1.08  # boards are lit (often backlit): a little brighter than the wall

@@ -12,13 +12,13 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..artifacts import staged_output, write_json_atomic
-from .camera import Intrinsics
-from .clip import strip_for_poses
-from .frames import FrameMaker, random_photometry
-from .pedestrians import spawn_pedestrians
-from .scene import scene_for
-from .truth import Pose, candidate_boards, visible_boards
+from sweeploc_cli.core.files import staged_output, write_json_atomic
+from sweeploc_cli.geometry.camera import Intrinsics
+from sweeploc_cli.sim.clip import strip_for_poses
+from sweeploc_cli.sim.frames import FrameMaker, random_photometry
+from sweeploc_cli.sim.pedestrians import spawn_pedestrians
+from sweeploc_cli.sim.scene import scene_for
+from sweeploc_cli.sim.truth import Pose, candidate_boards, visible_boards
 
 MIN_VISIBLE_FRACTION = 0.25
 MIN_BOX_SIDE_PX = 6

@@ -12,10 +12,10 @@ from functools import lru_cache
 import numpy as np
 import shapely
 
-from ..visibility import DEFAULT_MAX_VIEW_ANGLE_DEG, DEFAULT_RANGE_M
-from .camera import project, rotation
-from .pedestrians import occluded_by_people
-from .raycast import segment_blocked
+from sweeploc_cli.geometry.camera import project, rotation
+from sweeploc_cli.geometry.visibility import DEFAULT_MAX_VIEW_ANGLE_DEG, DEFAULT_RANGE_M
+from sweeploc_cli.sim.pedestrians import occluded_by_people
+from sweeploc_cli.sim.raycast import segment_blocked
 
 GRID_U, GRID_V = 17, 9  # sample points across and down each board (edges included)
 CANDIDATE_RANGE_M = 45.0

@@ -20,7 +20,7 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
-from .cnn_model import crop_regions, extract_crops
+from sweeploc_cli.vision.cnn_model import crop_regions, extract_crops
 
 
 @dataclass(frozen=True)

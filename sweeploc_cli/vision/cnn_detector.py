@@ -25,8 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError
-from .cnn_runtime import TwoStageCnn
+from sweeploc_cli.errors import InputError
+from sweeploc_cli.vision.cnn_runtime import TwoStageCnn
 
 log = logging.getLogger(__name__)
 
@@ -73,7 +73,7 @@ DEFAULT_OPTIONS = {
 
 def build(site, survey, out_dir: Path, params: dict, progress) -> dict:
     """Train both networks on `survey` (a SurveyData) and write out_dir/cnn.pt; metrics."""
-    from . import cnn_train
+    from sweeploc_cli.vision import cnn_train
 
     params = {**DEFAULT_PARAMS, **params}
     landmark_ids = list(survey.landmark_ids)
@@ -160,7 +160,7 @@ def load(folder, landmark_ids: list[str], options: dict | None = None) -> CnnDet
     detector = load_weights_file(path, landmark_ids, options)
     if options["engine"] == "torch":
         return detector
-    from .cnn_runtime import write_copies
+    from sweeploc_cli.vision.cnn_runtime import write_copies
 
     try:  # once per weights file; then locate runs without importing torch
         write_copies(path, detector.locator, detector.classifier, detector.meta)
@@ -172,7 +172,7 @@ def load(folder, landmark_ids: list[str], options: dict | None = None) -> CnnDet
 
 def _onnx_detector(path: Path, landmark_ids: list[str], options: dict):
     """The detector on the ONNX copies of `path`, or None when they have not been made."""
-    from .cnn_runtime import OnnxCnnDetector, OnnxNetworks, read_copies
+    from sweeploc_cli.vision.cnn_runtime import OnnxCnnDetector, OnnxNetworks, read_copies
 
     copies = read_copies(path)
     if copies is None:
@@ -187,7 +187,7 @@ def load_weights_file(path, landmark_ids: list[str], options: dict | None = None
     """A CnnDetector from a cnn.pt; InputError if it is not one or is for other landmarks."""
     import torch
 
-    from .cnn_model import BoardLocator, CropClassifier
+    from sweeploc_cli.vision.cnn_model import BoardLocator, CropClassifier
 
     options = {**DEFAULT_OPTIONS, **(options or {})}
     path = Path(path)
@@ -270,7 +270,7 @@ class CnnDetector(TwoStageCnn):
     def locator_output(self, image_bgr: np.ndarray) -> np.ndarray:
         import torch
 
-        from .cnn_model import to_tensor
+        from sweeploc_cli.vision.cnn_model import to_tensor
 
         with torch.inference_mode():
             return self.locator(to_tensor(image_bgr))[0].numpy()
@@ -278,7 +278,7 @@ class CnnDetector(TwoStageCnn):
     def classifier_probs(self, crops_bgr: np.ndarray) -> np.ndarray:
         import torch
 
-        from .cnn_model import to_tensor
+        from sweeploc_cli.vision.cnn_model import to_tensor
 
         with torch.inference_mode():
             probs = torch.softmax(self.classifier(to_tensor(crops_bgr)), 1)

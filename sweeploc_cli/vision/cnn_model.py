@@ -20,7 +20,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from .cnn_crops import crop_regions, extract_crops, nms  # noqa: F401  (torch-free: cnn_runtime)
+from sweeploc_cli.vision.cnn_crops import crop_regions, extract_crops, nms  # noqa: F401  (torch-free: cnn_runtime)
 
 LOCATOR_STRIDE = 4
 HEAT, LEFT, TOP, RIGHT, BOTTOM = range(5)

@@ -17,9 +17,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .cnn_crops import extract_crops, nms
-from .detector import LandmarkDetector, empty_detections
-from .onnx_net import OnnxNet
+from sweeploc_cli.vision.cnn_crops import extract_crops, nms
+from sweeploc_cli.vision.detector import LandmarkDetector, empty_detections
+from sweeploc_cli.vision.onnx_net import OnnxNet
 
 HEAT, LEFT = 0, 1
 LOCATOR_ONNX = "cnn_locator.onnx"
@@ -47,7 +47,7 @@ def export_networks(locator, classifier, crop_size, locator_path: Path, classifi
     """Write both torch networks as ONNX (atomically: a half-written file is never used)."""
     import torch
 
-    from .onnx_net import export_onnx
+    from sweeploc_cli.vision.onnx_net import export_onnx
 
     locator_path.parent.mkdir(parents=True, exist_ok=True)
     examples = [
@@ -119,7 +119,7 @@ def meta_path(weights: Path) -> Path:
 
 def write_copies(weights: Path, locator, classifier, meta: dict) -> None:
     """The ONNX networks and their meta (as JSON) for `weights`; the meta is written last."""
-    from ..artifacts import write_json_atomic
+    from sweeploc_cli.core.files import write_json_atomic
 
     locator_path, classifier_path = onnx_paths(weights)
     export_networks(locator, classifier, meta["crop_size"], locator_path, classifier_path)

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
-from .cnn_augment import (
+from sweeploc_cli.vision.cnn_augment import (
     NO_AUGMENTATION,
     AugmentConfig,
     box_iou,
@@ -25,8 +25,15 @@ from .cnn_augment import (
     pyramid,
     random_background_box,
 )
-from .cnn_model import LOCATOR_STRIDE, BoardLocator, CropClassifier, decode_boxes, nms, to_tensor
-from .survey_data import SurveyImage
+from sweeploc_cli.vision.cnn_model import (
+    LOCATOR_STRIDE,
+    BoardLocator,
+    CropClassifier,
+    decode_boxes,
+    nms,
+    to_tensor,
+)
+from sweeploc_cli.vision.survey_data import SurveyImage
 
 PYRAMID_LEVELS = 5
 

@@ -18,9 +18,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..errors import InputError
-from .detector import LandmarkDetector, empty_detections
-from .sift_index import (
+from sweeploc_cli.errors import InputError
+from sweeploc_cli.vision.detector import LandmarkDetector, empty_detections
+from sweeploc_cli.vision.sift_index import (
     KIND_BACKGROUND,
     KIND_SURVEY,
     SiftIndex,

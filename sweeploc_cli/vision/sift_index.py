@@ -15,7 +15,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..errors import InputError
+from sweeploc_cli.errors import InputError
 
 INDEX_NPZ = "sift_index.npz"
 INDEX_JSON = "sift_index.json"
@@ -163,7 +163,7 @@ def _fit_size(image: np.ndarray, corners: np.ndarray, min_h: int, max_side: int)
 
 def board_references(landmark, index: int, params: dict) -> list[Reference]:
     """The rendering of landmark's board, and horizontally blurred copies of it."""
-    from ..sim.signboards import make_signboard
+    from sweeploc_cli.sim.signboards import make_signboard
 
     board = make_signboard(landmark, int(params["board_width_px"]))
     h, w = board.shape[:2]

@@ -14,7 +14,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..errors import InputError
+from sweeploc_cli.errors import InputError
 
 
 @dataclass

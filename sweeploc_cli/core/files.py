@@ -9,7 +9,7 @@ import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 
-from .errors import InputError
+from sweeploc_cli.errors import InputError
 
 
 def dumps(obj) -> str:

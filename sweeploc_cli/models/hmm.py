@@ -18,7 +18,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from .visibility import DEFAULT_MAX_VIEW_ANGLE_DEG, DEFAULT_RANGE_M
+from sweeploc_cli.geometry.visibility import DEFAULT_MAX_VIEW_ANGLE_DEG, DEFAULT_RANGE_M
 
 log = logging.getLogger(__name__)
 

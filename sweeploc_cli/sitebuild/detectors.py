@@ -1,6 +1,6 @@
 """build-site's vision products: the survey photos and the trained or indexed detectors.
 
-Inside a site build folder (see build.py):
+Inside a site build folder (see sitebuild/tables.py):
 
     survey-<key8>/          the rendered survey (when the site pack has no SITE/survey/)
     detectors/<family>/     detector.json (written last) and the family's files
@@ -21,10 +21,10 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from . import __version__
-from .artifacts import write_json_atomic
-from .errors import InputError
-from .site import Site
+from sweeploc_cli import __version__
+from sweeploc_cli.core.files import write_json_atomic
+from sweeploc_cli.errors import InputError
+from sweeploc_cli.models.site import Site
 
 DETECTOR_SCHEMA = "sweeploc.detector"
 DETECTOR_SCHEMA_VERSION = 1
@@ -60,7 +60,7 @@ def ensure_survey(
     folder = build_folder / f"survey-{hashlib.sha256(spec.encode()).hexdigest()[:8]}"
     if (folder / "annotations.json").is_file():
         return folder, False
-    from .sim.survey import survey_site
+    from sweeploc_cli.sim.survey import survey_site
 
     build_folder.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=".partial-survey-", dir=build_folder))
@@ -96,8 +96,8 @@ def build_detector(
     progress=None,
 ) -> tuple[DetectorInfo, bool]:
     """Train or index detector `family` from `survey` (a SurveyData); (info, reused)."""
-    from .vision.detector import NullProgress
-    from .vision.detector import family as family_module
+    from sweeploc_cli.vision.detector import NullProgress
+    from sweeploc_cli.vision.detector import family as family_module
 
     module = family_module(family)
     params = detector_params(module, seed)
@@ -170,7 +170,7 @@ def current_detector(site: Site, build, family: str) -> DetectorInfo:
 
     Raises an InputError saying which build-site command makes it when it is missing or stale.
     """
-    from .vision.detector import family as family_module
+    from sweeploc_cli.vision.detector import family as family_module
 
     rebuild = f"sweeploc build-site {site.folder} --detector {family}"
     info = (build.detectors or {}).get(family)
@@ -188,7 +188,7 @@ def current_detector(site: Site, build, family: str) -> DetectorInfo:
         )
     own = own_survey(site)
     if own is not None:
-        from .vision.survey_data import SurveyData
+        from sweeploc_cli.vision.survey_data import SurveyData
 
         if SurveyData.load(own, build.landmark_ids).digest != info.manifest.get("survey_digest"):
             raise InputError(

@@ -12,7 +12,7 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..errors import InputError
+from sweeploc_cli.errors import InputError
 
 SCHEMA = "sweeploc.dataset"
 SUPPORTED_VERSIONS = (1,)

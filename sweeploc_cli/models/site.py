@@ -18,7 +18,7 @@ import shapely
 from shapely.geometry import Point, Polygon
 from shapely.validation import explain_validity
 
-from .errors import SiteError
+from sweeploc_cli.errors import SiteError
 
 SCHEMA = "sweeploc.site"
 SCHEMA_VERSION = 1
@@ -108,7 +108,7 @@ class Site:
 
     @cached_property
     def geometry(self):
-        from .visibility import SiteGeometry
+        from sweeploc_cli.geometry.visibility import SiteGeometry
 
         return SiteGeometry(self)
 
@@ -414,7 +414,7 @@ class _SiteParser:
             self.problem(f"{where}.color", f"must be '#RRGGBB', got {color!r}")
             color = None
         if source == "simple-icons":
-            from .logos import brand_icon
+            from sweeploc_cli.models.logos import brand_icon
 
             slug = raw.get("slug")
             icon = brand_icon(slug) if isinstance(slug, str) else None
@@ -428,7 +428,7 @@ class _SiteParser:
                 self.problem(f"{where}.path", "must be a path relative to the site folder")
                 return None
             path = (self.folder / rel).resolve()
-            from .logos import image_readable
+            from sweeploc_cli.models.logos import image_readable
 
             if not image_readable(path):
                 self.problem(f"{where}.path", f"cannot read image {rel!r}")

@@ -9,8 +9,7 @@ from pathlib import Path
 import click
 from rich.table import Table
 
-from .artifacts import ensure_writable_dir
-from .cli_common import (
+from sweeploc_cli.cli.common import (
     PRIOR,
     StageChoice,
     StageSetting,
@@ -21,7 +20,8 @@ from .cli_common import (
     stderr,
     stdout,
 )
-from .errors import InputError
+from sweeploc_cli.core.files import ensure_writable_dir
+from sweeploc_cli.errors import InputError
 
 log = logging.getLogger(__name__)
 
@@ -66,9 +66,9 @@ def register(cli: click.Group) -> None:
 @click.option("--json", "as_json", is_flag=True)
 def stages_cmd(as_json: bool) -> None:
     """List every registered stage implementation, per kind."""
-    from .pipeline import default_stage
-    from .plugins import stage_registry
-    from .stages import KINDS
+    from sweeploc_cli.core.pipeline import default_stage
+    from sweeploc_cli.core.registry import stage_registry
+    from sweeploc_cli.core.stage import KINDS
 
     registry = stage_registry()
     rows = []
@@ -143,8 +143,8 @@ def build_site_cmd(
     site, sweeps, grid_step_m, detector, survey_per_landmark, seed, force, as_json
 ) -> None:
     """Build a site: HMM transitions, visibility tables, survey and detectors (all cached)."""
-    from .build import build_site, build_vision
-    from .vision.detector import FAMILIES
+    from sweeploc_cli.sitebuild.tables import build_site, build_vision
+    from sweeploc_cli.vision.detector import FAMILIES
 
     loaded = load_site_or_fail(site)
     families = {"all": list(FAMILIES), "none": []}.get(detector, [detector])
@@ -263,11 +263,16 @@ def locate_cmd(
     plot,
 ) -> None:
     """Localize one sweep: VIDEO plus its COMPASS log on the floor plan of SITE."""
-    from .context import Prior
-    from .pipeline import Query, check_stage_inputs, open_context, resolve_selection
-    from .plugins import stage_registry
-    from .stages import KINDS
-    from .workspace import Workspace
+    from sweeploc_cli.core.context import Prior
+    from sweeploc_cli.core.pipeline import (
+        Query,
+        check_stage_inputs,
+        open_context,
+        resolve_selection,
+    )
+    from sweeploc_cli.core.registry import stage_registry
+    from sweeploc_cli.core.stage import KINDS
+    from sweeploc_cli.core.workspace import Workspace
 
     for kind in force:
         if kind not in KINDS:
@@ -296,9 +301,9 @@ def locate_cmd(
 
 def build_if_needed(site: Path, choices, registry) -> None:
     """`locate --build`: what `build-site` would do for the detector the query will use."""
-    from .build import build_site, build_vision, find_site_build
-    from .detector_build import DEFAULT_SURVEY_PER_LANDMARK
-    from .pipeline import PREFERRED
+    from sweeploc_cli.core.pipeline import PREFERRED
+    from sweeploc_cli.sitebuild.detectors import DEFAULT_SURVEY_PER_LANDMARK
+    from sweeploc_cli.sitebuild.tables import build_site, build_vision, find_site_build
 
     loaded = load_site_or_fail(site)
     name = dict(choices).get("detect", PREFERRED["detect"][0])
@@ -328,7 +333,7 @@ def _check_plot_path(plot: Path | None) -> None:
 
 def _check_workspace(workspace, query) -> None:
     """A run folder belongs to one query; refuse to mix another's artifacts into it."""
-    from .pipeline import Query
+    from sweeploc_cli.core.pipeline import Query
 
     if not workspace.run_json.exists():
         return
@@ -359,8 +364,8 @@ def _run_and_report(
     save_run=None,
 ) -> None:
     """Run the stages, save run.json only once they succeeded, and report the location."""
-    from .artifacts import write_json_atomic
-    from .pipeline import run_pipeline
+    from sweeploc_cli.core.files import write_json_atomic
+    from sweeploc_cli.core.pipeline import run_pipeline
 
     with progress_bar() as bar:
         task = bar.add_task("localizing", total=len(kinds))
@@ -383,7 +388,7 @@ def _run_and_report(
     if workspace is not None:
         write_json_atomic(workspace.location_json, location)
     if plot is not None:
-        from .plot import plot_location
+        from sweeploc_cli.plot import plot_location
 
         plot_location(ctx, result.artifacts, location, plot)
     if as_json:
@@ -449,10 +454,10 @@ def _print_location(ctx, loc: dict) -> None:
 @output_options
 def run_stage_cmd(kind, run, choices, settings, only, as_json, plot) -> None:
     """Rerun stage KIND of the run folder RUN on its existing upstream artifacts."""
-    from .pipeline import Query, Selection, open_context, resolve_selection
-    from .plugins import stage_registry
-    from .stages import KINDS
-    from .workspace import Workspace
+    from sweeploc_cli.core.pipeline import Query, Selection, open_context, resolve_selection
+    from sweeploc_cli.core.registry import stage_registry
+    from sweeploc_cli.core.stage import KINDS
+    from sweeploc_cli.core.workspace import Workspace
 
     workspace = Workspace(run)
     saved = workspace.read_run()
@@ -471,7 +476,7 @@ def run_stage_cmd(kind, run, choices, settings, only, as_json, plot) -> None:
     ctx = open_context(query)
     _check_plot_path(plot)
     if only and kind != "locate":
-        from .pipeline import run_pipeline
+        from sweeploc_cli.core.pipeline import run_pipeline
 
         result = run_pipeline(
             ctx, selection, workspace, registry, kinds, {kind}, set(KINDS[:start])
@@ -515,11 +520,11 @@ def run_stage_cmd(kind, run, choices, settings, only, as_json, plot) -> None:
 @output_options
 def triangulate_cmd(observations, site, choices, settings, prior, as_json, plot) -> None:
     """Run filter and locate alone on landmark observations from your own recogniser."""
-    from .build import load_site_build
-    from .context import Prior, StageContext
-    from .observations import read_observations
-    from .pipeline import check_prior, resolve_selection
-    from .plugins import stage_registry
+    from sweeploc_cli.core.context import Prior, StageContext
+    from sweeploc_cli.core.pipeline import check_prior, resolve_selection
+    from sweeploc_cli.core.registry import stage_registry
+    from sweeploc_cli.models.observations import read_observations
+    from sweeploc_cli.sitebuild.tables import load_site_build
 
     loaded = load_site_or_fail(site)
     build = load_site_build(loaded)

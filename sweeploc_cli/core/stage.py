@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import numpy as np
 
 if TYPE_CHECKING:
-    from .context import StageContext
+    from sweeploc_cli.core.context import StageContext
 
 KINDS = ("detect", "track", "identify", "filter", "locate")
 # What a stage may declare in `uses`: the query inputs whose digests enter its cache key.

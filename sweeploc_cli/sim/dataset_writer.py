@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..artifacts import ensure_writable_dir, write_json_atomic
-from .clip import SimParams, simulate_clip, sweep_clearance_m
+from sweeploc_cli.core.files import ensure_writable_dir, write_json_atomic
+from sweeploc_cli.sim.clip import SimParams, simulate_clip, sweep_clearance_m
 
 log = logging.getLogger(__name__)
 DATASET_SCHEMA = "sweeploc.dataset"

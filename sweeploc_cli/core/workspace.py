@@ -18,9 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .artifacts import write_json_atomic
-from .errors import InputError
-from .stages import Artifact
+from sweeploc_cli.core.files import write_json_atomic
+from sweeploc_cli.core.stage import Artifact
+from sweeploc_cli.errors import InputError
 
 RUN_SCHEMA = "sweeploc.run"
 RUN_SCHEMA_VERSION = 1

@@ -13,10 +13,10 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .context import Prior, StageContext
-from .errors import InputError
-from .plugins import StageRegistry, stage_registry
-from .stages import KINDS, Artifact, Stage
+from sweeploc_cli.core.context import Prior, StageContext
+from sweeploc_cli.core.registry import StageRegistry, stage_registry
+from sweeploc_cli.core.stage import KINDS, Artifact, Stage
+from sweeploc_cli.errors import InputError
 
 log = logging.getLogger(__name__)
 
@@ -200,12 +200,12 @@ def default_stage(registry: StageRegistry, kind: str, build=None) -> str:
 
 def open_context(query: Query, need_video: bool = True) -> StageContext:
     """Load the site, its build, the video and the compass log, each checked with one clear line."""
-    from .build import load_site_build
-    from .compass import read_compass
-    from .plugins import compass_formats
-    from .sim.camera import Intrinsics
-    from .site import load_site
-    from .video import VideoSource
+    from sweeploc_cli.core.registry import compass_formats
+    from sweeploc_cli.geometry.camera import Intrinsics
+    from sweeploc_cli.models.compass import read_compass
+    from sweeploc_cli.models.site import load_site
+    from sweeploc_cli.models.video_source import VideoSource
+    from sweeploc_cli.sitebuild.tables import load_site_build
 
     site = load_site(query.site)
     build = load_site_build(site)

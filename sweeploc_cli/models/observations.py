@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError
-from .stages import Artifact
+from sweeploc_cli.core.stage import Artifact
+from sweeploc_cli.errors import InputError
 
 # A plain landmark id is trusted this much; the rest is spread so the HMM can still object.
 HARD_ID_PROBABILITY = 0.95

@@ -8,7 +8,7 @@ import click
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-from .errors import SiteError
+from sweeploc_cli.errors import SiteError
 
 stderr = Console(stderr=True)
 stdout = Console()
@@ -94,7 +94,7 @@ def progress_bar() -> Progress:
 
 
 def load_site_or_fail(path):
-    from .site import load_site
+    from sweeploc_cli.models.site import load_site
 
     try:
         return load_site(path)

@@ -10,8 +10,8 @@ from pathlib import Path
 
 import click
 
-from .cli_common import load_site_or_fail, progress_bar, stdout
-from .cli_pipeline import landmarks_table
+from sweeploc_cli.cli.common import load_site_or_fail, progress_bar, stdout
+from sweeploc_cli.cli.pipeline import landmarks_table
 
 BUNDLED_SITE = Path(__file__).resolve().parent.parent / "site_packs" / "food_plaza"
 
@@ -39,14 +39,14 @@ def demo_cmd(site: Path, seed: int | None, out: Path) -> None:
     """Build SITE if needed, render one sweep at a random spot, localize it, and plot it."""
     import numpy as np
 
-    from .artifacts import ensure_writable_dir
-    from .cli_pipeline import build_if_needed
-    from .pipeline import Query, open_context, resolve_selection, run_pipeline
-    from .plot import plot_location
-    from .plugins import stage_registry
-    from .sim.clip import SimParams, simulate_clip, sweep_clearance_m
-    from .sim.dataset import spread_positions
-    from .workspace import Workspace
+    from sweeploc_cli.cli.pipeline import build_if_needed
+    from sweeploc_cli.core.files import ensure_writable_dir
+    from sweeploc_cli.core.pipeline import Query, open_context, resolve_selection, run_pipeline
+    from sweeploc_cli.core.registry import stage_registry
+    from sweeploc_cli.core.workspace import Workspace
+    from sweeploc_cli.plot import plot_location
+    from sweeploc_cli.sim.clip import SimParams, simulate_clip, sweep_clearance_m
+    from sweeploc_cli.sim.dataset_writer import spread_positions
 
     started = time.perf_counter()
     loaded = load_site_or_fail(site)

@@ -12,9 +12,9 @@ from importlib.metadata import entry_points
 
 import pluggy
 
-from . import hookspecs
-from .errors import InputError
-from .stages import KINDS, Stage
+from sweeploc_cli.core import hookspecs
+from sweeploc_cli.core.stage import KINDS, Stage
+from sweeploc_cli.errors import InputError
 
 log = logging.getLogger(__name__)
 GROUP = "sweeploc"

@@ -12,9 +12,15 @@ import click
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from .cli_common import emit_json, group_settings, load_site_or_fail, stderr, stdout
-from .cli_pipeline import stage_options
-from .errors import InputError
+from sweeploc_cli.cli.common import (
+    emit_json,
+    group_settings,
+    load_site_or_fail,
+    stderr,
+    stdout,
+)
+from sweeploc_cli.cli.pipeline import stage_options
+from sweeploc_cli.errors import InputError
 
 log = logging.getLogger(__name__)
 TABLE_WIDTH = 132
@@ -69,12 +75,17 @@ def eval_cmd(
 
     --stage and --set apply to every variant; a variant's own choices override them.
     """
-    from .artifacts import ensure_writable_dir
-    from .build import load_site_build
-    from .evaluate.dataset import load_dataset
-    from .evaluate.report import build_report, plot_error_cdf, report_table, write_report
-    from .evaluate.runner import EvalPlan
-    from .plugins import stage_registry
+    from sweeploc_cli.core.files import ensure_writable_dir
+    from sweeploc_cli.core.registry import stage_registry
+    from sweeploc_cli.evaluate.dataset_reader import load_dataset
+    from sweeploc_cli.evaluate.report import (
+        build_report,
+        plot_error_cdf,
+        report_table,
+        write_report,
+    )
+    from sweeploc_cli.evaluate.runner import EvalPlan
+    from sweeploc_cli.sitebuild.tables import load_site_build
 
     registry = stage_registry()
     loaded = load_site_or_fail(site)
@@ -128,8 +139,8 @@ def eval_cmd(
 
 def _variants(registry, build, specs, paper, base_choices, base_settings):
     """The variants to run and their resolved selections; bad ones are skipped with a reason."""
-    from .evaluate.variants import DEFAULT_VARIANT, PAPER_VARIANTS, parse_variant
-    from .pipeline import resolve_selection
+    from sweeploc_cli.core.pipeline import resolve_selection
+    from sweeploc_cli.evaluate.variants import DEFAULT_VARIANT, PAPER_VARIANTS, parse_variant
 
     variants, skipped = [], []
     for spec in specs:
@@ -163,7 +174,7 @@ def _variants(registry, build, specs, paper, base_choices, base_settings):
 
 def _prepare(registry, site, selections, skipped, variants) -> None:
     """Let stages build what they share (the baselines' image databases) once, before the pool."""
-    from .pipeline import Query, open_context
+    from sweeploc_cli.core.pipeline import Query, open_context
 
     ctx = open_context(Query(site))
     for name, selection in list(selections.items()):
@@ -181,7 +192,7 @@ def _prepare(registry, site, selections, skipped, variants) -> None:
 
 
 def _run(plan, queries, jobs) -> dict:
-    from .evaluate.runner import evaluate
+    from sweeploc_cli.evaluate.runner import evaluate
 
     columns = (
         TextColumn("[bold]{task.description}"),

@@ -16,9 +16,9 @@ import numpy as np
 import shapely
 from shapely.ops import nearest_points
 
-from .errors import InputError
-from .stages import Artifact, Stage
-from .triangulation import (
+from sweeploc_cli.core.stage import Artifact, Stage
+from sweeploc_cli.errors import InputError
+from sweeploc_cli.geometry.triangulation import (
     bearings_deg,
     compass_error_objective,
     crb_position_covariance,

@@ -19,11 +19,11 @@ from pathlib import Path
 import numpy as np
 import shapely
 
-from . import __version__
-from .artifacts import write_json_atomic, write_npz_atomic
-from .errors import InputError
-from .site import Site, site_json_path
-from .site_build import SiteBuild
+from sweeploc_cli import __version__
+from sweeploc_cli.core.files import write_json_atomic, write_npz_atomic
+from sweeploc_cli.errors import InputError
+from sweeploc_cli.models.site import Site, site_json_path
+from sweeploc_cli.models.site_build import SiteBuild
 
 log = logging.getLogger(__name__)
 
@@ -82,7 +82,7 @@ def compute_site_build(
 
     progress(step_name, done, total) is called as work completes.
     """
-    from .hmm import simulate_sweep_counts
+    from sweeploc_cli.models.hmm import simulate_sweep_counts
 
     geometry = site.geometry
     grid = accessible_grid(site, grid_step_m)
@@ -210,7 +210,7 @@ def load_site_build(site: Site, folders: list[Path] | None = None) -> SiteBuild:
     folder, why = find_site_build(site, folders)
     if folder is None:
         raise InputError(why)
-    from .detector_build import built_detectors
+    from sweeploc_cli.sitebuild.detectors import built_detectors
 
     manifest = _read_manifest(folder)
     try:
@@ -294,8 +294,8 @@ def build_vision(
     progress: a vision.detector.BuildProgress; survey_progress(k) advances the photo count.
     Returns one summary per detector.
     """
-    from .detector_build import build_detector, ensure_survey
-    from .vision.survey_data import SurveyData
+    from sweeploc_cli.sitebuild.detectors import build_detector, ensure_survey
+    from sweeploc_cli.vision.survey_data import SurveyData
 
     if not detectors:
         return []

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError
+from sweeploc_cli.errors import InputError
 
 log = logging.getLogger(__name__)
 

@@ -14,10 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError
-from ..stages import Artifact, Stage
-from .detector import LandmarkDetector
-from .schedule import StartFrameSchedule
+from sweeploc_cli.core.stage import Artifact, Stage
+from sweeploc_cli.errors import InputError
+from sweeploc_cli.vision.detector import LandmarkDetector
+from sweeploc_cli.vision.schedule import StartFrameSchedule
 
 _LOADED: dict[tuple, object] = {}  # (family, folder or weights, options) -> LandmarkDetector
 
@@ -49,7 +49,7 @@ class DetectorStage(Stage):
         return {"detector": self._info(ctx).key}
 
     def _info(self, ctx):
-        from ..detector_build import current_detector
+        from sweeploc_cli.sitebuild.detectors import current_detector
 
         return current_detector(ctx.site, ctx.build, self.family)
 
@@ -75,7 +75,7 @@ class DetectorStage(Stage):
         return [lm for i, lm in enumerate(landmark_ids) if i in chosen]
 
     def _loaded_detector(self, ctx):
-        from .detector import family as family_module
+        from sweeploc_cli.vision.detector import family as family_module
 
         module = family_module(self.family)
         weights = self.conf.get("weights")
@@ -177,7 +177,7 @@ class DatabaseSubset(LandmarkDetector):
 def detector_for(ctx, detect_artifact):
     """The detector that made `detect_artifact` (with its landmark database), or None (the
     oracle has no image model)."""
-    from ..plugins import stage_registry
+    from sweeploc_cli.core.registry import stage_registry
 
     data = detect_artifact.data
     if not data.get("detector_family"):

@@ -9,8 +9,8 @@ import math
 
 import numpy as np
 
-from .errors import InputError
-from .hmm import DIRECTIONS, sweep_direction
+from sweeploc_cli.errors import InputError
+from sweeploc_cli.models.hmm import DIRECTIONS, sweep_direction
 
 
 def read_identify(upstream) -> tuple[list[dict], np.ndarray, list[str]]:

@@ -11,9 +11,17 @@ import click
 from rich.logging import RichHandler
 from rich.table import Table
 
-from . import __version__
-from .cli_common import AT, SIZE, emit_json, load_site_or_fail, progress_bar, stderr, stdout
-from .errors import SweepLocError
+from sweeploc_cli import __version__
+from sweeploc_cli.cli.common import (
+    AT,
+    SIZE,
+    emit_json,
+    load_site_or_fail,
+    progress_bar,
+    stderr,
+    stdout,
+)
+from sweeploc_cli.errors import SweepLocError
 
 log = logging.getLogger(__name__)
 
@@ -64,7 +72,7 @@ def sim_options(func):
 
 
 def _sim_params(kwargs, **extra):
-    from .sim.clip import SimParams
+    from sweeploc_cli.sim.clip import SimParams
 
     keys = (
         "start_deg",
@@ -106,7 +114,7 @@ def cli(verbose: int) -> None:
 @click.option("--json", "as_json", is_flag=True, help="Print statistics and problems as JSON.")
 def validate_site(site: Path, as_json: bool) -> None:
     """Check a site pack; print its statistics or every problem found (exit 1 if any)."""
-    from .site import check_site, site_json_path
+    from sweeploc_cli.models.site import check_site, site_json_path
 
     loaded, problems = check_site(site)
     stats = loaded.statistics() if loaded is not None else {}
@@ -141,7 +149,7 @@ def validate_site(site: Path, as_json: bool) -> None:
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 def simulate(site, out, at, seed, as_json, **kwargs) -> None:
     """Render one sweep video with its compass log and ground truth."""
-    from .sim.clip import check_position, simulate_clip, sweep_clearance_m
+    from sweeploc_cli.sim.clip import check_position, simulate_clip, sweep_clearance_m
 
     loaded = load_site_or_fail(site)
     params = _sim_params(kwargs, at=at, seed=seed)
@@ -214,7 +222,7 @@ def _print_clip_summary(s: dict) -> None:
 @click.option("--json", "as_json", is_flag=True, help="Print dataset.json's content.")
 def make_dataset_cmd(site, queries, seed, out, as_json, **kwargs) -> None:
     """Simulate QUERIES sweeps spread over the site, listed in OUT/dataset.json."""
-    from .sim.dataset import make_dataset
+    from sweeploc_cli.sim.dataset_writer import make_dataset
 
     loaded = load_site_or_fail(site)
     params = _sim_params(kwargs)
@@ -243,7 +251,7 @@ def make_dataset_cmd(site, queries, seed, out, as_json, **kwargs) -> None:
 @click.option("--json", "as_json", is_flag=True, help="Print a summary as JSON.")
 def survey(site, per_landmark, seed, size, out, as_json) -> None:
     """Render survey photos of every landmark with COCO box annotations."""
-    from .sim.survey import survey_site
+    from sweeploc_cli.sim.survey import survey_site
 
     loaded = load_site_or_fail(site)
     if size is not None and min(size) < 16:
@@ -301,7 +309,9 @@ def main(argv=None) -> None:
 
 
 def _register_pipeline_commands() -> None:
-    from . import cli_demo, cli_eval, cli_pipeline
+    from sweeploc_cli.cli import demo as cli_demo
+    from sweeploc_cli.cli import eval as cli_eval
+    from sweeploc_cli.cli import pipeline as cli_pipeline
 
     cli_pipeline.register(cli)
     cli_eval.register(cli)

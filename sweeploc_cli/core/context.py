@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .sim.camera import Intrinsics
+from sweeploc_cli.geometry.camera import Intrinsics
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from .errors import InputError
+from sweeploc_cli.errors import InputError
 
 
 def read_clip_truth(path: Path, frame_count: int | None, who: str) -> dict:

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import cv2
 
-from ..errors import SweepLocError
+from sweeploc_cli.errors import SweepLocError
 
 
 class VideoSink:

@@ -32,7 +32,7 @@ class IouTracker(Stage):
         "max_gap_frames": 6,  # a track survives this many frames without a match
         "same_class": True,  # only link boxes whose top landmark agrees, unless they overlap well
         "margin_px": 6.0,  # boxes are grown by this before IoU, so small far boards still link
-        "merge_bearing_deg": 2.0,  # join fragments pointing the same way (sweeploc_cli/stagekit/tracks.py)
+        "merge_bearing_deg": 2.0,  # join fragments pointing the same way (stagekit/tracks.py)
     }
 
     def run(self, ctx, upstream) -> Artifact:

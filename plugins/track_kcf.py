@@ -85,7 +85,7 @@ class KcfTracker(Stage):
         # A track detected again within this many frames of its start (and still on the box)
         # keeps its KCF instead of restarting: detections on every frame stay cheap.
         "reinit_gap_frames": 5,
-        "merge_bearing_deg": 2.0,  # join fragments pointing the same way (sweeploc_cli/stagekit/tracks.py)
+        "merge_bearing_deg": 2.0,  # join fragments pointing the same way (stagekit/tracks.py)
     }
 
     def run(self, ctx, upstream) -> Artifact:

@@ -52,9 +52,11 @@ def ensure_dataset(site_dir: Path, queries: int, seed: int) -> Path:
 def run_query(args) -> list[dict]:
     """Every variant on one query (the shared upstream stages run once, then come from cache)."""
     site_dir, query_dir, confusions = args
-    from sweeploc_cli.core.pipeline import Query, open_context, resolve_selection, run_pipeline
+    from sweeploc_cli.core.pipeline import run_pipeline
     from sweeploc_cli.core.registry import stage_registry
+    from sweeploc_cli.core.selection import resolve_selection
     from sweeploc_cli.core.workspace import Workspace
+    from sweeploc_cli.query import Query, open_context
 
     registry = stage_registry()
     truth = json.loads((query_dir / "truth.json").read_text())
@@ -109,9 +111,11 @@ def time_stages(site_dir: Path, queries: list[Path], confusion: float, repeats: 
     The accuracy pass runs queries in parallel, so its stage times include contention; this
     pass times one stage at a time on the cached upstream artifacts.
     """
-    from sweeploc_cli.core.pipeline import Query, open_context, resolve_selection, run_pipeline
+    from sweeploc_cli.core.pipeline import run_pipeline
     from sweeploc_cli.core.registry import stage_registry
+    from sweeploc_cli.core.selection import resolve_selection
     from sweeploc_cli.core.workspace import Workspace
+    from sweeploc_cli.query import Query, open_context
 
     registry = stage_registry()
     times: dict[str, list[float]] = {}

@@ -104,8 +104,10 @@ def track_quality(track, truth: dict) -> dict:
 
 def run_query(args) -> list[dict]:
     query_dir, confusions, kcf_conf, with_every = args
-    from sweeploc_cli.core.pipeline import Query, open_context, resolve_selection, run_pipeline
+    from sweeploc_cli.core.pipeline import run_pipeline
     from sweeploc_cli.core.registry import stage_registry
+    from sweeploc_cli.core.selection import resolve_selection
+    from sweeploc_cli.query import Query, open_context
 
     reg = stage_registry()
     truth = json.loads((query_dir / "truth.json").read_text())

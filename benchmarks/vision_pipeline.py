@@ -55,9 +55,11 @@ SLOW_VARIANTS = {"sift+framewise"}  # run on --framewise-queries queries only
 
 def run_query(args) -> list[dict]:
     site_dir, query_dir, variants = args
-    from sweeploc_cli.core.pipeline import Query, open_context, resolve_selection, run_pipeline
+    from sweeploc_cli.core.pipeline import run_pipeline
     from sweeploc_cli.core.registry import stage_registry
+    from sweeploc_cli.core.selection import resolve_selection
     from sweeploc_cli.core.workspace import Workspace
+    from sweeploc_cli.query import Query, open_context
 
     registry = stage_registry()
     truth = json.loads((query_dir / "truth.json").read_text())

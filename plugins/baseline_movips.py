@@ -14,7 +14,8 @@ import logging
 import numpy as np
 
 from sweeploc_cli.core.hookspecs import hookimpl
-from sweeploc_cli.core.stage import Artifact, Stage
+from sweeploc_cli.core.settings import Setting
+from sweeploc_cli.core.stage import NEVER_DEFAULT, Artifact, Stage
 from sweeploc_cli.errors import InputError
 from sweeploc_cli.geometry.triangulation import bearings_deg, wrap_deg
 from sweeploc_cli.stagekit.filter_input import read_identify, resolve_direction
@@ -37,27 +38,26 @@ class MovipsFilter(Stage):
     version = 1
     description = "MoVIPS-like baseline: the training photo most like one centred pivot frame"
     uses = ("video", "site")
-    default_allowed = False
-    conf_ranges = {
-        "min_box_px": ">=0",
-        "max_features": ">=10",
-        "neighbours": ">=2",
-        "ratio": "0..1",
-        "verify_top": ">=1",
-        "min_inliers": ">=4",
-        "per_landmark": ">=1",
-        "seed": ">=0",
-    }
-    default_conf = {
-        "min_box_px": 0.0,  # the pivot's ROI must be at least this tall and wide
-        "max_features": 1000,  # SIFT keypoints of the pivot frame
-        "neighbours": 4,  # k-NN per descriptor in the vote
-        "ratio": 0.8,  # ratio test, in the vote and in verification
-        "verify_top": 5,  # the most-voted photos that are RANSAC-verified
-        "min_inliers": 8,  # a verified photo has at least this many homography inliers
-        "per_landmark": 9,  # database: training photos per landmark (paper 7.1)
-        "seed": 0,  # database: the random choice of training photos
-    }
+    preference = NEVER_DEFAULT
+    settings = (
+        Setting(
+            "min_box_px", 0.0, "the pivot's ROI must be at least this tall and wide", range=">=0"
+        ),
+        Setting("max_features", 1000, "SIFT keypoints of the pivot frame", range=">=10"),
+        Setting("neighbours", 4, "k-NN per descriptor in the vote", range=">=2"),
+        Setting("ratio", 0.8, "ratio test, in the vote and in verification", range="0..1"),
+        Setting("verify_top", 5, "the most-voted photos that are RANSAC-verified", range=">=1"),
+        Setting(
+            "min_inliers",
+            8,
+            "a verified photo has at least this many homography inliers",
+            range=">=4",
+        ),
+        Setting(
+            "per_landmark", 9, "database: training photos per landmark (paper 7.1)", range=">=1"
+        ),
+        Setting("seed", 0, "database: the random choice of training photos", range=">=0"),
+    )
 
     def _database_overrides(self) -> dict:
         return {key: self.conf[key] for key in DATABASE_SETTINGS}
@@ -161,8 +161,8 @@ class MovipsLocator(Locator):
     name = "movips"
     version = 1
     description = "MoVIPS-like baseline: distance along the matched photo's line of sight"
-    default_allowed = False
-    default_conf = {}
+    preference = NEVER_DEFAULT
+    settings = ()
 
     def run(self, ctx, upstream) -> Artifact:
         method = (getattr(upstream.get("filter"), "data", None) or {}).get("method")

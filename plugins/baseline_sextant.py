@@ -16,7 +16,8 @@ import logging
 import numpy as np
 
 from sweeploc_cli.core.hookspecs import hookimpl
-from sweeploc_cli.core.stage import Artifact, Stage
+from sweeploc_cli.core.settings import Setting
+from sweeploc_cli.core.stage import NEVER_DEFAULT, Artifact, Stage
 from sweeploc_cli.errors import InputError
 from sweeploc_cli.geometry.triangulation import bearings_deg, crb_position_covariance, wrap_deg
 from sweeploc_cli.stagekit.filter_input import read_identify, resolve_direction
@@ -38,44 +39,63 @@ class SextantFilter(Stage):
     version = 1
     description = "Sextant-like baseline: 3 centred pivots matched by SIFT, top 3 confirmed"
     uses = ("video", "site")
-    default_allowed = False
-    conf_ranges = {
-        "max_offset_deg": ">=0",
-        "min_box_px": ">=0",
-        "min_separation_deg": ">=0",
-        "roi_margin": ">=0",
-        "roi_min_height_px": ">=1",
-        "max_features": ">=10",
-        "sift_contrast": ">0",
-        "min_inliers": ">=3",
-        "retakes": ">=0",
-        "per_landmark": ">=1",
-        "benchmarks": ">=1",
-        "seed": ">=0",
-    }
-    default_conf = {
-        "confirm": "truth",  # or "top1": no user, the best match is taken
-        "truth": None,  # confirm=truth: path of truth.json; default: beside the video
-        "max_offset_deg": 8.0,  # a pivot's ROI is at most this far off the optical axis
-        "min_box_px": 12.0,  # ... and at least this tall and wide (working-size px)
-        "min_separation_deg": 10.0,  # the three pivots' bearings are pairwise this far apart
-        "roi_margin": 0.25,  # the ROI is grown by this share of its size per side
-        "roi_min_height_px": 64.0,  # small ROIs are upscaled to this height for SIFT
-        "max_features": 500,  # SIFT keypoints per pivot ROI
-        # SIFT's contrast threshold on the ROI: motion blur lowers contrast, and 0.01 instead
-        # of OpenCV's 0.04 raised top-1 on the dev clips from 18% to 22%.
-        "sift_contrast": 0.01,
-        # A benchmark photo matches with at least this many inliers of a RANSAC similarity
-        # (2 points define it). Dev clips: 4 -> 50% of matched pivots right, 8/20 located;
-        # 5 -> 70%, 6/20 located, mean error 18 m instead of 29; 6 -> 76%, 2/20.
-        "min_inliers": 5,
-        # A photo that matches nothing is retaken at the next best pivot, at most this often
-        # (a user whose photo finds no landmark photographs another one).
-        "retakes": 3,
-        "per_landmark": 9,  # database: training photos per landmark (paper 7.1)
-        "benchmarks": 3,  # database: benchmark photos kept per landmark
-        "seed": 0,  # database: the random choice of training photos
-    }
+    preference = NEVER_DEFAULT
+    settings = (
+        Setting("confirm", "truth", 'or "top1": no user, the best match is taken'),
+        Setting("truth", None, "confirm=truth: path of truth.json; default: beside the video"),
+        Setting(
+            "max_offset_deg",
+            8.0,
+            "a pivot's ROI is at most this far off the optical axis",
+            range=">=0",
+        ),
+        Setting(
+            "min_box_px", 12.0, "... and at least this tall and wide (working-size px)", range=">=0"
+        ),
+        Setting(
+            "min_separation_deg",
+            10.0,
+            "the three pivots' bearings are pairwise this far apart",
+            range=">=0",
+        ),
+        Setting(
+            "roi_margin", 0.25, "the ROI is grown by this share of its size per side", range=">=0"
+        ),
+        Setting(
+            "roi_min_height_px",
+            64.0,
+            "small ROIs are upscaled to this height for SIFT",
+            range=">=1",
+        ),
+        Setting("max_features", 500, "SIFT keypoints per pivot ROI", range=">=10"),
+        Setting(
+            "sift_contrast",
+            0.01,
+            "SIFT's contrast threshold on the ROI: motion blur lowers contrast, and 0.01 instead "
+            "of OpenCV's 0.04 raised top-1 on the dev clips from 18% to 22%.",
+            range=">0",
+        ),
+        Setting(
+            "min_inliers",
+            5,
+            "A benchmark photo matches with at least this many inliers of a RANSAC similarity (2 "
+            "points define it). Dev clips: 4 -> 50% of matched pivots right, 8/20 located; 5 -> "
+            "70%, 6/20 located, mean error 18 m instead of 29; 6 -> 76%, 2/20.",
+            range=">=3",
+        ),
+        Setting(
+            "retakes",
+            3,
+            "A photo that matches nothing is retaken at the next best pivot, at most this often (a"
+            " user whose photo finds no landmark photographs another one).",
+            range=">=0",
+        ),
+        Setting(
+            "per_landmark", 9, "database: training photos per landmark (paper 7.1)", range=">=1"
+        ),
+        Setting("benchmarks", 3, "database: benchmark photos kept per landmark", range=">=1"),
+        Setting("seed", 0, "database: the random choice of training photos", range=">=0"),
+    )
 
     def _database_overrides(self) -> dict:
         return {key: self.conf[key] for key in DATABASE_SETTINGS}
@@ -240,13 +260,19 @@ class SextantLocator(Locator):
     name = "sextant"
     version = 1
     description = "Sextant-like baseline: three-object triangulation from relative bearings"
-    default_allowed = False
-    conf_ranges = {"sigma_deg": ">0", "bias_prior_deg": ">0", "min_separation_deg": ">=0"}
-    default_conf = {
-        "sigma_deg": 4.0,  # per-bearing noise, for the reported CRB and covariance
-        "bias_prior_deg": 10.0,  # compass bias std, for the reported CRB
-        "min_separation_deg": 10.0,  # with more than 3 landmarks: how the three are chosen
-    }
+    preference = NEVER_DEFAULT
+    settings = (
+        Setting(
+            "sigma_deg", 4.0, "per-bearing noise, for the reported CRB and covariance", range=">0"
+        ),
+        Setting("bias_prior_deg", 10.0, "compass bias std, for the reported CRB", range=">0"),
+        Setting(
+            "min_separation_deg",
+            10.0,
+            "with more than 3 landmarks: how the three are chosen",
+            range=">=0",
+        ),
+    )
 
     def landmarks_needed(self) -> int:
         return 3

@@ -8,18 +8,20 @@ they must have been trained for this site's landmarks.
 from __future__ import annotations
 
 from sweeploc_cli.core.hookspecs import hookimpl
+from sweeploc_cli.core.settings import Setting
 from sweeploc_cli.stagekit.detect_stage import DetectorStage
 
 
 class CnnDetectorStage(DetectorStage):
     name = "cnn"
+    preference = 20  # preferred over sift: more accurate (docs/results.md)
     family = "cnn"
     version = 1
     description = "small two-stage CNN trained by build-site (torch, CPU)"
-    default_conf = {
-        **DetectorStage.default_conf,
-        "weights": None,  # a cnn.pt to use instead of the site build's
-    }
+    settings = (
+        *DetectorStage.settings,
+        Setting("weights", None, "a cnn.pt to use instead of the site build's"),
+    )
 
 
 @hookimpl

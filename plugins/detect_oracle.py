@@ -19,7 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from sweeploc_cli.core.hookspecs import hookimpl
-from sweeploc_cli.core.stage import Artifact, Stage
+from sweeploc_cli.core.settings import Setting
+from sweeploc_cli.core.stage import NEVER_DEFAULT, Artifact, Stage
 from sweeploc_cli.errors import InputError
 from sweeploc_cli.models.clip_truth import read_clip_truth
 
@@ -36,32 +37,36 @@ class OracleDetector(Stage):
     description = "reads truth.json beside a simulated clip (testing only; never a default)"
     # The site: its landmark order and confusion model; compass and camera: the compass schedule.
     uses = ("video", "site", "compass", "camera")
-    default_allowed = False
-    conf_ranges = {
-        "every_n_frames": ">=1",
-        "turn_fraction": ">0",
-        "max_gap_frames": ">=1",
-        "confusion": "0..1",
-        "min_visible": "0..1",
-        "min_box_px": ">=0",
-        "box_noise_px": ">=0",
-        "seed": ">=0",
-    }
-    default_conf = {
-        "truth": None,  # path to truth.json; default: beside the video
-        "schedule": "every",  # or "compass": only on the start frames (vision/schedule.py)
-        "every_n_frames": 1,  # schedule "every": detect on every n-th frame
-        "turn_fraction": 0.5,  # schedule "compass": detect after turning this share of the view
-        "max_gap_frames": 30,  # schedule "compass": and at least this often
-        "confusion": 0.0,  # share of landmark appearances that peak on a wrong landmark
-        "confusion_per": "appearance",  # or "detection": each detection decides alone
-        "min_visible": 0.5,  # visible_fraction a board needs to be detected
-        # A board whose box is shorter than this is missed: CNN detectors at 800x600 lose
-        # objects below ~12-16 px (a 0.6 m board beyond ~35 m here).
-        "min_box_px": 12.0,
-        "box_noise_px": 1.0,  # std of the box jitter
-        "seed": 0,
-    }
+    preference = NEVER_DEFAULT
+    settings = (
+        Setting("truth", None, "path to truth.json; default: beside the video"),
+        Setting("schedule", "every", 'or "compass": only on the start frames (vision/schedule.py)'),
+        Setting("every_n_frames", 1, 'schedule "every": detect on every n-th frame', range=">=1"),
+        Setting(
+            "turn_fraction",
+            0.5,
+            'schedule "compass": detect after turning this share of the view',
+            range=">0",
+        ),
+        Setting("max_gap_frames", 30, 'schedule "compass": and at least this often', range=">=1"),
+        Setting(
+            "confusion",
+            0.0,
+            "share of landmark appearances that peak on a wrong landmark",
+            range="0..1",
+        ),
+        Setting("confusion_per", "appearance", 'or "detection": each detection decides alone'),
+        Setting("min_visible", 0.5, "visible_fraction a board needs to be detected", range="0..1"),
+        Setting(
+            "min_box_px",
+            12.0,
+            "A board whose box is shorter than this is missed: CNN detectors at 800x600 lose "
+            "objects below ~12-16 px (a 0.6 m board beyond ~35 m here).",
+            range=">=0",
+        ),
+        Setting("box_noise_px", 1.0, "std of the box jitter", range=">=0"),
+        Setting("seed", 0, range=">=0"),
+    )
 
     def truth_path(self, ctx) -> Path:
         if self.conf["truth"] is not None:

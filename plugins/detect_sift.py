@@ -13,6 +13,7 @@ from sweeploc_cli.stagekit.detect_stage import DetectorStage
 
 class SiftDetectorStage(DetectorStage):
     name = "sift"
+    preference = 10  # the default where the site has no cnn detector built
     family = "sift"
     version = 1
     description = "SIFT matching against the indexed landmark images, RANSAC-verified"

@@ -19,7 +19,7 @@ class ArgmaxFilter(Stage):
     version = 1
     description = "Most probable landmark per key frame, no sequence model (w/o Seq-Id)"
     uses = ()
-    default_conf = {}
+    settings = ()
 
     def run(self, ctx, upstream):
         observations, eta, landmark_ids = read_identify(upstream)

@@ -12,6 +12,7 @@ import logging
 import numpy as np
 
 from sweeploc_cli.core.hookspecs import hookimpl
+from sweeploc_cli.core.settings import Setting
 from sweeploc_cli.core.stage import Artifact, Stage
 from sweeploc_cli.errors import InputError
 from sweeploc_cli.models.hmm import forward_backward, initial_distribution, log_emission, viterbi
@@ -23,34 +24,41 @@ log = logging.getLogger(__name__)
 class HmmFilter(Stage):
     kind = "filter"
     name = "hmm"
+    preference = 10  # the default
     version = 1
     description = "Landmark sequence by HMM + Viterbi over the site's simulated sweeps (eq. 8-18)"
     uses = ("site", "prior")
-    conf_ranges = {
-        "smoothing": ">0",
-        "eta_floor": "0..0.999",
-        "repeat_probability": "0..0.999",
-        "repeat_max_gap_deg": ">=0",
-    }
-    default_conf = {
-        # Pseudo-count added to every simulated transition count (Laplace). With the default
-        # 16,000 sweeps a row holds ~3,000 counts (food plaza), so a step the simulation never
-        # produced (a spurious detection, a landmark the floor plan thinks is hidden) keeps
-        # ~3e-4 of the row: possible, but only chosen when eta insists on it.
-        "smoothing": 1.0,
-        # Lowest eta a landmark keeps before the emission log: a wrong-but-plausible landmark
-        # must stay reachable for the sequence model to correct a mis-identification.
-        "eta_floor": 1e-3,
-        # Simulated sweeps meet each landmark once, so A has no self-transitions. A track that
-        # fragments gives the same landmark twice in a row at nearly the same bearing; without
-        # help Viterbi would relabel one fragment as some neighbour, and locate would then
-        # triangulate with a wrong landmark. So where two consecutive key frames are within
-        # repeat_max_gap_deg of each other, the step repeats the landmark with probability
-        # repeat_probability (0.5: no preference, eta decides); farther apart, a repeat is as
-        # unlikely as any unseen step, since one landmark cannot be at two bearings.
-        "repeat_probability": 0.5,
-        "repeat_max_gap_deg": 10.0,
-    }
+    settings = (
+        Setting(
+            "smoothing",
+            1.0,
+            "Pseudo-count added to every simulated transition count (Laplace). With the default "
+            "16,000 sweeps a row holds ~3,000 counts (food plaza), so a step the simulation never "
+            "produced (a spurious detection, a landmark the floor plan thinks is hidden) keeps "
+            "~3e-4 of the row: possible, but only chosen when eta insists on it.",
+            range=">0",
+        ),
+        Setting(
+            "eta_floor",
+            1e-3,
+            "Lowest eta a landmark keeps before the emission log: a wrong-but-plausible landmark "
+            "must stay reachable for the sequence model to correct a mis-identification.",
+            range="0..0.999",
+        ),
+        Setting(
+            "repeat_probability",
+            0.5,
+            "Simulated sweeps meet each landmark once, so A has no self-transitions. A track that "
+            "fragments gives the same landmark twice in a row at nearly the same bearing; without "
+            "help Viterbi would relabel one fragment as some neighbour, and locate would then "
+            "triangulate with a wrong landmark. So where two consecutive key frames are within "
+            "repeat_max_gap_deg of each other, the step repeats the landmark with probability "
+            "repeat_probability (0.5: no preference, eta decides); farther apart, a repeat is as "
+            "unlikely as any unseen step, since one landmark cannot be at two bearings.",
+            range="0..0.999",
+        ),
+        Setting("repeat_max_gap_deg", 10.0, range=">=0"),
+    )
 
     def run(self, ctx, upstream):
         conf = self._checked_conf()

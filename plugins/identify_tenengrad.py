@@ -25,6 +25,7 @@ import cv2
 import numpy as np
 
 from sweeploc_cli.core.hookspecs import hookimpl
+from sweeploc_cli.core.settings import Setting
 from sweeploc_cli.core.stage import Artifact, Stage
 from sweeploc_cli.errors import InputError
 from sweeploc_cli.stagekit.detect_stage import detector_for
@@ -35,18 +36,30 @@ EPS = 1e-6
 class TenengradIdentifier(Stage):
     kind = "identify"
     name = "tenengrad"
+    preference = 10  # the default
     version = 4
     description = "sharpness-weighted landmark probabilities, key frame and bearing per sequence"
     uses = ("video", "compass", "camera")
-    conf_ranges = {"compass_smooth_s": ">=0", "min_rois": ">=1", "classify_max_rois": ">=1"}
-    default_conf = {
-        "combine": "log",  # or "linear" (eq. 6 on probabilities)
-        "compass_smooth_s": 0.2,  # local linear fit of the compass (docs/compass.md measures it)
-        "min_rois": 2,  # shorter sequences are too weak to identify
-        "drop_border_keyframes": True,  # a box cut by the image edge has a biased centre
-        "rescore": True,  # score tracked ROIs with the detector's classify (when it has one)
-        "classify_max_rois": 12,  # per sequence, spread evenly: more adds time, little evidence
-    }
+    settings = (
+        Setting("combine", "log", 'or "linear" (eq. 6 on probabilities)'),
+        Setting(
+            "compass_smooth_s",
+            0.2,
+            "local linear fit of the compass (docs/compass.md measures it)",
+            range=">=0",
+        ),
+        Setting("min_rois", 2, "shorter sequences are too weak to identify", range=">=1"),
+        Setting("drop_border_keyframes", True, "a box cut by the image edge has a biased centre"),
+        Setting(
+            "rescore", True, "score tracked ROIs with the detector's classify (when it has one)"
+        ),
+        Setting(
+            "classify_max_rois",
+            12,
+            "per sequence, spread evenly: more adds time, little evidence",
+            range=">=1",
+        ),
+    )
 
     def run(self, ctx, upstream) -> Artifact:
         if self.conf["combine"] not in ("log", "linear"):

@@ -11,6 +11,7 @@ import logging
 import numpy as np
 
 from sweeploc_cli.core.hookspecs import hookimpl
+from sweeploc_cli.core.settings import Setting
 from sweeploc_cli.stagekit.locate_result import (
     CompassErrorProblem,
     Locator,
@@ -23,31 +24,39 @@ class DifferentialEvolutionLocator(Locator):
     name = "de"
     version = 1
     description = "paper eq. 28 minimised by scipy differential evolution"
-    conf_ranges = {
-        "alpha_m2_per_deg2": ">=0",
-        "error_bound_deg": ">0",
-        "popsize": "1..1000",
-        "maxiter": "1..100000",
-        "seed": ">=0",
-        "tol": ">0",
-        "atol_m2": ">=0",
-        "init_spread_deg": ">=0",
-        "sigma_deg": ">0",
-        "bias_prior_deg": ">0",
-    }
-    default_conf = {
-        "alpha_m2_per_deg2": 0.01,  # as locate=ga: a 1 deg error ~ 0.1 m of line shift at 5.7 m
-        "error_bound_deg": 30.0,
-        "popsize": 6,  # scipy's multiplier: population = popsize * number of landmarks
-        "maxiter": 60,
-        "init_spread_deg": 10.0,  # initial population ~ N(0, this): compass errors are small
-        "tol": 1e-3,
-        "atol_m2": 1e-4,  # J is ~0 for consistent bearings, so a relative tol alone never stops
-        "polish": False,  # L-BFGS-B on this piecewise objective: 3-5x the time, no gain
-        "seed": 0,
-        "sigma_deg": 4.0,  # per-bearing noise, for the reported CRB
-        "bias_prior_deg": 10.0,  # compass bias std, for the reported CRB
-    }
+    settings = (
+        Setting(
+            "alpha_m2_per_deg2",
+            0.01,
+            "as locate=ga: a 1 deg error ~ 0.1 m of line shift at 5.7 m",
+            range=">=0",
+        ),
+        Setting("error_bound_deg", 30.0, range=">0"),
+        Setting(
+            "popsize",
+            6,
+            "scipy's multiplier: population = popsize * number of landmarks",
+            range="1..1000",
+        ),
+        Setting("maxiter", 60, range="1..100000"),
+        Setting(
+            "init_spread_deg",
+            10.0,
+            "initial population ~ N(0, this): compass errors are small",
+            range=">=0",
+        ),
+        Setting("tol", 1e-3, range=">0"),
+        Setting(
+            "atol_m2",
+            1e-4,
+            "J is ~0 for consistent bearings, so a relative tol alone never stops",
+            range=">=0",
+        ),
+        Setting("polish", False, "L-BFGS-B on this piecewise objective: 3-5x the time, no gain"),
+        Setting("seed", 0, range=">=0"),
+        Setting("sigma_deg", 4.0, "per-bearing noise, for the reported CRB", range=">0"),
+        Setting("bias_prior_deg", 10.0, "compass bias std, for the reported CRB", range=">0"),
+    )
 
     def solve(self, site, build, sightings, prior) -> dict:
         from scipy.optimize import differential_evolution

@@ -13,6 +13,7 @@ from collections.abc import Callable
 import numpy as np
 
 from sweeploc_cli.core.hookspecs import hookimpl
+from sweeploc_cli.core.settings import Setting
 from sweeploc_cli.errors import InputError
 from sweeploc_cli.stagekit.locate_result import (
     CompassErrorProblem,
@@ -93,41 +94,47 @@ class GeneticLocator(Locator):
     name = "ga"
     version = 1
     description = "paper eq. 21-28: per-landmark compass errors by a genetic algorithm"
-    conf_ranges = {
-        "alpha_m2_per_deg2": ">=0",
-        "error_bound_deg": ">0",
-        "population": "4..10000",
-        "generations": "1..100000",
-        "seed": ">=0",
-        "patience": ">=1",
-        "tournament": "1..100",
-        "crossover_rate": "0..1",
-        "mutation_scale": ">=0",
-        "elite": ">=0",
-        "init_spread_deg": ">=0",
-        "sigma_deg": ">0",
-        "bias_prior_deg": ">0",
-    }
-    default_conf = {
-        # J adds m^2 (intersection disagreement) to alpha * deg^2 (corrections). A 1 deg error
-        # moves a bearing line by d * pi/180 m at landmark distance d; with d ~ 5.7 m, typical
-        # of the paper's venues (Fig. 11), that is 0.1 m, so alpha = 0.1^2 = 0.01 m^2/deg^2
-        # charges a correction what the disagreement it could remove would cost: E only grows
-        # where it buys at least as much agreement.
-        "alpha_m2_per_deg2": 0.01,
-        "error_bound_deg": 30.0,  # |eps_i| limit: beyond this the landmark is wrong, not noisy
-        "population": 80,
-        "generations": 150,
-        "patience": 40,  # stop after this many generations without improvement
-        "tournament": 3,
-        "crossover_rate": 0.9,
-        "mutation_scale": 0.15,  # initial mutation std as a fraction of error_bound_deg
-        "elite": 2,
-        "init_spread_deg": 10.0,  # first population ~ N(0, this): compass errors are small
-        "seed": 0,
-        "sigma_deg": 4.0,  # per-bearing noise, for the reported CRB
-        "bias_prior_deg": 10.0,  # compass bias std, for the reported CRB
-    }
+    settings = (
+        Setting(
+            "alpha_m2_per_deg2",
+            0.01,
+            "J adds m^2 (intersection disagreement) to alpha * deg^2 (corrections). A 1 deg error "
+            "moves a bearing line by d * pi/180 m at landmark distance d; with d ~ 5.7 m, typical "
+            "of the paper's venues (Fig. 11), that is 0.1 m, so alpha = 0.1^2 = 0.01 m^2/deg^2 "
+            "charges a correction what the disagreement it could remove would cost: E only grows "
+            "where it buys at least as much agreement.",
+            range=">=0",
+        ),
+        Setting(
+            "error_bound_deg",
+            30.0,
+            "|eps_i| limit: beyond this the landmark is wrong, not noisy",
+            range=">0",
+        ),
+        Setting("population", 80, range="4..10000"),
+        Setting("generations", 150, range="1..100000"),
+        Setting(
+            "patience", 40, "stop after this many generations without improvement", range=">=1"
+        ),
+        Setting("tournament", 3, range="1..100"),
+        Setting("crossover_rate", 0.9, range="0..1"),
+        Setting(
+            "mutation_scale",
+            0.15,
+            "initial mutation std as a fraction of error_bound_deg",
+            range=">=0",
+        ),
+        Setting("elite", 2, range=">=0"),
+        Setting(
+            "init_spread_deg",
+            10.0,
+            "first population ~ N(0, this): compass errors are small",
+            range=">=0",
+        ),
+        Setting("seed", 0, range=">=0"),
+        Setting("sigma_deg", 4.0, "per-bearing noise, for the reported CRB", range=">0"),
+        Setting("bias_prior_deg", 10.0, "compass bias std, for the reported CRB", range=">0"),
+    )
 
     def solve(self, site, build, sightings, prior) -> dict:
         conf = self.conf

@@ -11,6 +11,7 @@ import logging
 import numpy as np
 
 from sweeploc_cli.core.hookspecs import hookimpl
+from sweeploc_cli.core.settings import Setting
 from sweeploc_cli.geometry.triangulation import (
     bearings_deg,
     crb_position_covariance,
@@ -35,11 +36,10 @@ class MeanIntersectionLocator(Locator):
     name = "mean"
     version = 1
     description = "unweighted mean of the pairwise bearing-line intersections (paper: w/o Opt)"
-    conf_ranges = {"sigma_deg": ">0", "bias_prior_deg": ">0"}
-    default_conf = {
-        "sigma_deg": 4.0,  # per-bearing noise, for the reported CRB
-        "bias_prior_deg": 10.0,  # compass bias std, for the reported CRB
-    }
+    settings = (
+        Setting("sigma_deg", 4.0, "per-bearing noise, for the reported CRB", range=">0"),
+        Setting("bias_prior_deg", 10.0, "compass bias std, for the reported CRB", range=">0"),
+    )
 
     def solve(self, site, build, sightings, prior) -> dict:
         pairs = pair_indices(len(sightings))

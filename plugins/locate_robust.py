@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sweeploc_cli.core.hookspecs import hookimpl
+from sweeploc_cli.core.settings import Setting
 from sweeploc_cli.geometry.triangulation import (
     bearing_gradient_rad,
     bearings_deg,
@@ -216,23 +217,34 @@ def jacobian(xy, landmark_xy, p: RobustParams) -> np.ndarray:
 
 class RobustLocator(Locator):
     name = "robust"
+    preference = 10  # the default
     version = 1
     description = "position + one common compass bias: grid MSAC hypotheses, robust refinement"
     uses = ("site", "prior")
-    conf_ranges = {
-        "sigma_deg": ">0",
-        "bias_prior_deg": ">0",
-        "inlier_threshold_deg": ">0",
-        "min_inliers": ">=2",
-        "visibility_dilation_cells": "0..20",
-    }
-    default_conf = {
-        "sigma_deg": 4.0,  # per-observation bearing noise (compass noise + key-frame timing)
-        "bias_prior_deg": 10.0,  # std of the common bias of an indoor phone compass
-        "inlier_threshold_deg": 12.0,  # T, about 3 sigma: beyond it a bearing is an outlier
-        "min_inliers": 2,
-        "visibility_dilation_cells": 1,  # line-of-sight veto looks this many cells around
-    }
+    settings = (
+        Setting(
+            "sigma_deg",
+            4.0,
+            "per-observation bearing noise (compass noise + key-frame timing)",
+            range=">0",
+        ),
+        Setting(
+            "bias_prior_deg", 10.0, "std of the common bias of an indoor phone compass", range=">0"
+        ),
+        Setting(
+            "inlier_threshold_deg",
+            12.0,
+            "T, about 3 sigma: beyond it a bearing is an outlier",
+            range=">0",
+        ),
+        Setting("min_inliers", 2, range=">=2"),
+        Setting(
+            "visibility_dilation_cells",
+            1,
+            "line-of-sight veto looks this many cells around",
+            range="0..20",
+        ),
+    )
 
     def landmarks_needed(self) -> int:
         return max(2, RobustParams.from_conf(self.conf).min_inliers)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from sweeploc_cli.core.hookspecs import hookimpl
+from sweeploc_cli.core.settings import Setting
 from sweeploc_cli.core.stage import Artifact, Stage
 from sweeploc_cli.stagekit.tracks import merge_fragments, roi_bearings_deg
 
@@ -18,22 +19,33 @@ from sweeploc_cli.stagekit.tracks import merge_fragments, roi_bearings_deg
 class IouTracker(Stage):
     kind = "track"
     name = "iou"
+    preference = 10  # the default
     version = 3
     description = "links detections by IoU after compass-predicted motion"
     uses = ("compass", "camera")
-    conf_ranges = {
-        "min_iou": "0..1",
-        "max_gap_frames": ">=0",
-        "margin_px": ">=0",
-        "merge_bearing_deg": ">=0",
-    }
-    default_conf = {
-        "min_iou": 0.2,
-        "max_gap_frames": 6,  # a track survives this many frames without a match
-        "same_class": True,  # only link boxes whose top landmark agrees, unless they overlap well
-        "margin_px": 6.0,  # boxes are grown by this before IoU, so small far boards still link
-        "merge_bearing_deg": 2.0,  # join fragments pointing the same way (stagekit/tracks.py)
-    }
+    settings = (
+        Setting("min_iou", 0.2, range="0..1"),
+        Setting(
+            "max_gap_frames", 6, "a track survives this many frames without a match", range=">=0"
+        ),
+        Setting(
+            "same_class",
+            True,
+            "only link boxes whose top landmark agrees, unless they overlap well",
+        ),
+        Setting(
+            "margin_px",
+            6.0,
+            "boxes are grown by this before IoU, so small far boards still link",
+            range=">=0",
+        ),
+        Setting(
+            "merge_bearing_deg",
+            2.0,
+            "join fragments pointing the same way (stagekit/tracks.py)",
+            range=">=0",
+        ),
+    )
 
     def run(self, ctx, upstream) -> Artifact:
         from scipy.optimize import linear_sum_assignment  # 0.8 s to import: only when run

@@ -22,6 +22,7 @@ from contextlib import closing
 import numpy as np
 
 from sweeploc_cli.core.hookspecs import hookimpl
+from sweeploc_cli.core.settings import Setting
 from sweeploc_cli.core.stage import Artifact, Stage
 from sweeploc_cli.errors import InputError
 from sweeploc_cli.stagekit.tracks import merge_fragments, roi_bearings_deg
@@ -46,47 +47,78 @@ SETTINGS = (
 class KcfTracker(Stage):
     kind = "track"
     name = "kcf"
+    preference = 20  # preferred over iou: tracks between detections (paper 4.2)
     version = 1
     description = "tracks each detection forwards and backwards with KCF (paper 4.2)"
     uses = ("video", "compass", "camera")
-    conf_ranges = {
-        "scale": "0.05..1",
-        "min_patch_px": ">=4",
-        "max_patch_px": ">=4",
-        "max_backtrack_frames": ">=0",
-        "min_appearance": "-1..1",
-        "motion_tolerance_px": ">=0",
-        "motion_tolerance_patch": ">=0",
-        "motion_tolerance_share": ">=0",
-        "min_inside": "0..1",
-        "max_misses": ">=0",
-        "match_iou": "0..1",
-        "match_margin_px": ">=0",
-        "reinit_gap_frames": ">=0",
-        "merge_bearing_deg": ">=0",
-    }
-    default_conf = {
-        "scale": 0.5,  # KCF runs on frames downscaled by this (boxes are reported full-size)
-        "min_patch_px": 16,  # KCF's patch around a small board, in downscaled pixels
-        "max_patch_px": 32,  # KCF halves its input for a bigger patch (its cost ~ area)
-        # Past frames kept for backward tracking: back to the previous start frame (the
-        # compass schedule detects at least every 30 frames) plus a margin.
-        "max_backtrack_frames": 45,
-        "min_appearance": 0.5,  # correlation with the detection's patch below this: lost
-        # Residual motion per frame beyond the compass's prediction that ends a track: more
-        # than this many px (or this share of KCF's patch) plus this share of the prediction.
-        "motion_tolerance_px": 24.0,
-        "motion_tolerance_patch": 0.5,
-        "motion_tolerance_share": 0.3,
-        "min_inside": 0.5,  # share of the ROI inside the frame to stay in view
-        "max_misses": 2,  # frames without a KCF peak before the track ends
-        "match_iou": 0.3,  # a detection continues a track it overlaps this much
-        "match_margin_px": 6.0,  # boxes grown by this before that IoU (small boards)
-        # A track detected again within this many frames of its start (and still on the box)
-        # keeps its KCF instead of restarting: detections on every frame stay cheap.
-        "reinit_gap_frames": 5,
-        "merge_bearing_deg": 2.0,  # join fragments pointing the same way (stagekit/tracks.py)
-    }
+    settings = (
+        Setting(
+            "scale",
+            0.5,
+            "KCF runs on frames downscaled by this (boxes are reported full-size)",
+            range="0.05..1",
+        ),
+        Setting(
+            "min_patch_px",
+            16,
+            "KCF's patch around a small board, in downscaled pixels",
+            range=">=4",
+        ),
+        Setting(
+            "max_patch_px",
+            32,
+            "KCF halves its input for a bigger patch (its cost ~ area)",
+            range=">=4",
+        ),
+        Setting(
+            "max_backtrack_frames",
+            45,
+            "Past frames kept for backward tracking: back to the previous start frame (the compass"
+            " schedule detects at least every 30 frames) plus a margin.",
+            range=">=0",
+        ),
+        Setting(
+            "min_appearance",
+            0.5,
+            "correlation with the detection's patch below this: lost",
+            range="-1..1",
+        ),
+        Setting(
+            "motion_tolerance_px",
+            24.0,
+            "Residual motion per frame beyond the compass's prediction that ends a track: more "
+            "than this many px (or this share of KCF's patch) plus this share of the prediction.",
+            range=">=0",
+        ),
+        Setting("motion_tolerance_patch", 0.5, range=">=0"),
+        Setting("motion_tolerance_share", 0.3, range=">=0"),
+        Setting(
+            "min_inside", 0.5, "share of the ROI inside the frame to stay in view", range="0..1"
+        ),
+        Setting("max_misses", 2, "frames without a KCF peak before the track ends", range=">=0"),
+        Setting(
+            "match_iou", 0.3, "a detection continues a track it overlaps this much", range="0..1"
+        ),
+        Setting(
+            "match_margin_px",
+            6.0,
+            "boxes grown by this before that IoU (small boards)",
+            range=">=0",
+        ),
+        Setting(
+            "reinit_gap_frames",
+            5,
+            "A track detected again within this many frames of its start (and still on the box) "
+            "keeps its KCF instead of restarting: detections on every frame stay cheap.",
+            range=">=0",
+        ),
+        Setting(
+            "merge_bearing_deg",
+            2.0,
+            "join fragments pointing the same way (stagekit/tracks.py)",
+            range=">=0",
+        ),
+    )
 
     def run(self, ctx, upstream) -> Artifact:
         from sweeploc_cli.vision.kcf_tracking import (

@@ -22,3 +22,13 @@ class SiteError(InputError):
         first = self.problems[0] if self.problems else "unknown problem"
         more = f" (and {len(self.problems) - 1} more)" if len(self.problems) > 1 else ""
         super().__init__(f"{path} is invalid: {first}{more}")
+
+
+class PluginError(SweepLocError):
+    """A plugin that breaks the contract: a misspelt hook, a stage without a kind or name."""
+
+    exit_code = 1
+
+
+class StageContractError(PluginError):
+    """A stage returned an artifact that lacks what the stages after it rely on."""

@@ -22,12 +22,14 @@ from sweeploc_cli.baselines.pivots import (
     spread_triple,
 )
 from sweeploc_cli.baselines.three_object import three_object_position
-from sweeploc_cli.core.pipeline import Query, open_context, resolve_selection, run_pipeline
+from sweeploc_cli.core.pipeline import run_pipeline
 from sweeploc_cli.core.registry import stage_registry
+from sweeploc_cli.core.selection import resolve_selection
 from sweeploc_cli.core.stage import Artifact
 from sweeploc_cli.errors import InputError
 from sweeploc_cli.geometry.triangulation import bearings_deg, wrap_deg
 from sweeploc_cli.models.site import load_site
+from sweeploc_cli.query import Query, open_context
 from sweeploc_cli.sim.clip import SimParams, simulate_clip
 from sweeploc_cli.sim.survey import survey_site
 from sweeploc_cli.sitebuild.tables import build_site, load_site_build

@@ -8,11 +8,13 @@ import numpy as np
 import pytest
 from conftest import TINY_SITE
 
-from sweeploc_cli.core.pipeline import Query, open_context, resolve_selection, run_pipeline
+from sweeploc_cli.core.pipeline import run_pipeline
 from sweeploc_cli.core.registry import stage_registry
+from sweeploc_cli.core.selection import resolve_selection
 from sweeploc_cli.errors import InputError
 from sweeploc_cli.geometry.camera import Intrinsics
 from sweeploc_cli.models.site import load_site
+from sweeploc_cli.query import Query, open_context
 from sweeploc_cli.sim.clip import SimParams, simulate_clip
 from sweeploc_cli.sitebuild.tables import build_site
 from sweeploc_cli.vision.kcf_tracking import (

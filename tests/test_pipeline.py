@@ -10,12 +10,14 @@ import pytest
 from conftest import TINY_SITE, run_cli
 
 from sweeploc_cli.core.hookspecs import hookimpl
-from sweeploc_cli.core.pipeline import Query, open_context, resolve_selection, run_pipeline
+from sweeploc_cli.core.pipeline import run_pipeline
 from sweeploc_cli.core.registry import plugin_manager, stage_registry
+from sweeploc_cli.core.selection import resolve_selection
 from sweeploc_cli.core.stage import Artifact, Stage
 from sweeploc_cli.core.workspace import Workspace
 from sweeploc_cli.errors import InputError
 from sweeploc_cli.models.site import load_site
+from sweeploc_cli.query import Query, open_context
 from sweeploc_cli.sim.clip import SimParams, simulate_clip
 from sweeploc_cli.sitebuild.tables import build_site
 

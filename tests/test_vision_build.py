@@ -181,9 +181,11 @@ def test_a_video_without_landmarks_is_not_localized_with_the_reason(
     site_copy, counting_family, tmp_path
 ):
     from sweeploc_cli.core.hookspecs import hookimpl
-    from sweeploc_cli.core.pipeline import Query, open_context, resolve_selection, run_pipeline
+    from sweeploc_cli.core.pipeline import run_pipeline
     from sweeploc_cli.core.registry import plugin_manager, stage_registry
+    from sweeploc_cli.core.selection import resolve_selection
     from sweeploc_cli.core.workspace import Workspace
+    from sweeploc_cli.query import Query, open_context
     from sweeploc_cli.sim.clip import SimParams, simulate_clip
     from sweeploc_cli.stagekit.detect_stage import DetectorStage
 

@@ -54,7 +54,7 @@ def test_oracle_confusion_rate_is_what_was_asked(per):
 
 
 def test_oracle_is_never_a_default():
-    assert OracleDetector.default_allowed is False
+    assert OracleDetector.preference < 0
 
 
 def test_fragments_of_one_board_are_joined_but_different_boards_are_not():

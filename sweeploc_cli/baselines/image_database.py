@@ -228,7 +228,8 @@ def build_database(name, site, build, params, survey_folder, key, path) -> Path:
         "elapsed_s": round(time.perf_counter() - started, 3),
     }
     arrays["meta_json"] = np.array(json.dumps(meta))
-    _save_npz_atomic(path, arrays)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_npz_atomic(path, arrays, compressed=False)  # read at every query: load fast
     _remove_outdated(path, name, params)
     log.debug("built the %s image database in %.1f s: %s", name, meta["elapsed_s"], path)
     return path
@@ -268,8 +269,3 @@ def load_database(path: Path) -> ImageDatabase:
         meta=meta,
         **arrays,
     )
-
-
-def _save_npz_atomic(path: Path, arrays: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    write_npz_atomic(path, arrays, compressed=False)  # read at every query: load fast

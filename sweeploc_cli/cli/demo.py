@@ -41,10 +41,12 @@ def demo_cmd(site: Path, seed: int | None, out: Path) -> None:
 
     from sweeploc_cli.cli.pipeline import build_if_needed
     from sweeploc_cli.core.files import ensure_writable_dir
-    from sweeploc_cli.core.pipeline import Query, open_context, resolve_selection, run_pipeline
+    from sweeploc_cli.core.pipeline import run_pipeline
     from sweeploc_cli.core.registry import stage_registry
+    from sweeploc_cli.core.selection import resolve_selection
     from sweeploc_cli.core.workspace import Workspace
     from sweeploc_cli.plot import plot_location
+    from sweeploc_cli.query import Query, open_context
     from sweeploc_cli.sim.clip import SimParams, simulate_clip, sweep_clearance_m
     from sweeploc_cli.sim.dataset_writer import spread_positions
 

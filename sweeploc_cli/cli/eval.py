@@ -139,7 +139,7 @@ def eval_cmd(
 
 def _variants(registry, build, specs, paper, base_choices, base_settings):
     """The variants to run and their resolved selections; bad ones are skipped with a reason."""
-    from sweeploc_cli.core.pipeline import resolve_selection
+    from sweeploc_cli.core.selection import resolve_selection
     from sweeploc_cli.evaluate.variants import DEFAULT_VARIANT, PAPER_VARIANTS, parse_variant
 
     variants, skipped = [], []
@@ -174,7 +174,7 @@ def _variants(registry, build, specs, paper, base_choices, base_settings):
 
 def _prepare(registry, site, selections, skipped, variants) -> None:
     """Let stages build what they share (the baselines' image databases) once, before the pool."""
-    from sweeploc_cli.core.pipeline import Query, open_context
+    from sweeploc_cli.query import Query, open_context
 
     ctx = open_context(Query(site))
     for name, selection in list(selections.items()):

@@ -66,8 +66,8 @@ def register(cli: click.Group) -> None:
 @click.option("--json", "as_json", is_flag=True)
 def stages_cmd(as_json: bool) -> None:
     """List every registered stage implementation, per kind."""
-    from sweeploc_cli.core.pipeline import default_stage
     from sweeploc_cli.core.registry import stage_registry
+    from sweeploc_cli.core.selection import default_stage
     from sweeploc_cli.core.stage import KINDS
 
     registry = stage_registry()
@@ -87,7 +87,11 @@ def stages_cmd(as_json: bool) -> None:
                     "default": name == default,
                     "description": cls.description,
                     "module": cls.__module__,
+                    "preference": cls.preference,
+                    "family": cls.family,
+                    "uses": list(cls.uses),
                     "conf": cls.default_conf,
+                    "settings": [s.as_dict() for s in cls.settings],
                 }
             )
     if as_json:
@@ -264,15 +268,12 @@ def locate_cmd(
 ) -> None:
     """Localize one sweep: VIDEO plus its COMPASS log on the floor plan of SITE."""
     from sweeploc_cli.core.context import Prior
-    from sweeploc_cli.core.pipeline import (
-        Query,
-        check_stage_inputs,
-        open_context,
-        resolve_selection,
-    )
+    from sweeploc_cli.core.pipeline import check_stage_inputs
     from sweeploc_cli.core.registry import stage_registry
+    from sweeploc_cli.core.selection import resolve_selection
     from sweeploc_cli.core.stage import KINDS
     from sweeploc_cli.core.workspace import Workspace
+    from sweeploc_cli.query import Query, open_context
 
     for kind in force:
         if kind not in KINDS:
@@ -301,13 +302,14 @@ def locate_cmd(
 
 def build_if_needed(site: Path, choices, registry) -> None:
     """`locate --build`: what `build-site` would do for the detector the query will use."""
-    from sweeploc_cli.core.pipeline import PREFERRED
+    from sweeploc_cli.core.selection import default_stage
     from sweeploc_cli.sitebuild.detectors import DEFAULT_SURVEY_PER_LANDMARK
     from sweeploc_cli.sitebuild.tables import build_site, build_vision, find_site_build
 
     loaded = load_site_or_fail(site)
-    name = dict(choices).get("detect", PREFERRED["detect"][0])
-    family = getattr(registry.get("detect", name), "family", None)
+    # Without a build, the default is the most preferred detector: the one to build.
+    name = dict(choices).get("detect") or default_stage(registry, "detect")
+    family = registry.get("detect", name).family
     with progress_bar() as bar:
         report = _step_reporter(bar)
         folder, _ = find_site_build(loaded)  # a current build is kept, whatever its --sweeps
@@ -333,7 +335,7 @@ def _check_plot_path(plot: Path | None) -> None:
 
 def _check_workspace(workspace, query) -> None:
     """A run folder belongs to one query; refuse to mix another's artifacts into it."""
-    from sweeploc_cli.core.pipeline import Query
+    from sweeploc_cli.query import Query
 
     if not workspace.run_json.exists():
         return
@@ -454,10 +456,11 @@ def _print_location(ctx, loc: dict) -> None:
 @output_options
 def run_stage_cmd(kind, run, choices, settings, only, as_json, plot) -> None:
     """Rerun stage KIND of the run folder RUN on its existing upstream artifacts."""
-    from sweeploc_cli.core.pipeline import Query, Selection, open_context, resolve_selection
     from sweeploc_cli.core.registry import stage_registry
+    from sweeploc_cli.core.selection import Selection, resolve_selection
     from sweeploc_cli.core.stage import KINDS
     from sweeploc_cli.core.workspace import Workspace
+    from sweeploc_cli.query import Query, open_context
 
     workspace = Workspace(run)
     saved = workspace.read_run()
@@ -521,9 +524,10 @@ def run_stage_cmd(kind, run, choices, settings, only, as_json, plot) -> None:
 def triangulate_cmd(observations, site, choices, settings, prior, as_json, plot) -> None:
     """Run filter and locate alone on landmark observations from your own recogniser."""
     from sweeploc_cli.core.context import Prior, StageContext
-    from sweeploc_cli.core.pipeline import check_prior, resolve_selection
     from sweeploc_cli.core.registry import stage_registry
+    from sweeploc_cli.core.selection import resolve_selection
     from sweeploc_cli.models.observations import read_observations
+    from sweeploc_cli.query import check_prior
     from sweeploc_cli.sitebuild.tables import load_site_build
 
     loaded = load_site_or_fail(site)

@@ -2,13 +2,20 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from sweeploc_cli.geometry.camera import Intrinsics
+
+if TYPE_CHECKING:
+    from sweeploc_cli.models.compass import CompassTrack
+    from sweeploc_cli.models.site import Site
+    from sweeploc_cli.models.site_build import SiteBuild
+    from sweeploc_cli.models.video_source import VideoSource
 
 
 @dataclass(frozen=True)
@@ -31,15 +38,17 @@ class StageContext:
     beside it (only the oracle does).
     """
 
-    site: object
-    build: object | None = None
-    video: object | None = None
-    compass: object | None = None
+    site: Site
+    build: SiteBuild | None = None
+    video: VideoSource | None = None
+    compass: CompassTrack | None = None
     camera: Intrinsics | None = None
     prior: Prior | None = None
     video_path: Path | None = None
 
-    def frames(self, indices=None) -> Iterator[tuple[int, float, np.ndarray]]:
+    def frames(
+        self, indices: Iterable[int] | None = None
+    ) -> Iterator[tuple[int, float, np.ndarray]]:
         """(index, t_s, BGR frame) in time order, optionally only the given indices."""
         if self.video is None:
             raise RuntimeError("this stage needs the video, which the query does not have")

@@ -1,4 +1,7 @@
-"""Writing results safely: JSON with a schema header, atomic replaces, staged output folders."""
+"""Writing files safely: JSON (no NaN), NPZ (no objects), atomic replaces, staged output folders.
+
+The one JSON and the one NPZ writer of the project; products go through core/store.py.
+"""
 
 from __future__ import annotations
 
@@ -34,6 +37,10 @@ def write_npz_atomic(path: Path, arrays: dict, compressed: bool = True) -> None:
     """Write arrays to an NPZ beside `path`, then rename over it (no object arrays)."""
     import numpy as np
 
+    arrays = {name: np.asarray(value) for name, value in arrays.items()}
+    for name, value in arrays.items():
+        if value.dtype == object:
+            raise TypeError(f"array {name!r} has dtype object; artifacts hold numbers only")
     path = Path(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".npz", dir=path.parent)
     try:

@@ -9,12 +9,16 @@ from __future__ import annotations
 import logging
 from functools import cache
 from importlib.metadata import entry_points
+from typing import TYPE_CHECKING
 
 import pluggy
 
+if TYPE_CHECKING:
+    from sweeploc_cli.models.compass import CompassFormat
+
 from sweeploc_cli.core import hookspecs
-from sweeploc_cli.core.stage import KINDS, Stage
-from sweeploc_cli.errors import InputError
+from sweeploc_cli.core.stage import INPUTS, KINDS, Stage
+from sweeploc_cli.errors import InputError, PluginError
 
 log = logging.getLogger(__name__)
 GROUP = "sweeploc"
@@ -23,18 +27,30 @@ GROUP = "sweeploc"
 class StageRegistry:
     """Stage classes by (kind, name)."""
 
-    def __init__(self):
+    def __init__(self) -> None:
         self.stages: dict[str, dict[str, type[Stage]]] = {kind: {} for kind in KINDS}
 
-    def register(self, stage_class) -> None:
-        kind, name = getattr(stage_class, "kind", ""), getattr(stage_class, "name", "")
+    def register(self, stage_class: type[Stage]) -> None:
+        where = f"{getattr(stage_class, '__module__', '?')}.{getattr(stage_class, '__name__', '?')}"
+        if not (isinstance(stage_class, type) and issubclass(stage_class, Stage)):
+            raise PluginError(f"{where}: a stage must subclass sweeploc_cli.core.Stage")
+        kind, name = stage_class.kind, stage_class.name
         if kind not in self.stages:
-            raise ValueError(f"{stage_class!r}: kind must be one of {', '.join(KINDS)}")
+            raise PluginError(f"{where}: kind must be one of {', '.join(KINDS)}, not {kind!r}")
         if not name or not isinstance(name, str):
-            raise ValueError(f"{stage_class!r} has no name")
+            raise PluginError(f"{where} has no name")
+        if not isinstance(stage_class.version, int) or isinstance(stage_class.version, bool):
+            raise PluginError(f"{where}: version must be a whole number")
+        if not isinstance(stage_class.preference, int):
+            raise PluginError(f"{where}: preference must be a whole number")
+        unknown = set(stage_class.uses) - set(INPUTS)
+        if unknown:
+            raise PluginError(
+                f"{where}: uses {', '.join(sorted(unknown))}; choose from {', '.join(INPUTS)}"
+            )
         existing = self.stages[kind].get(name)
         if existing is not None and existing is not stage_class:
-            raise ValueError(f"two plugins register {kind}={name}")
+            raise PluginError(f"two plugins register {kind}={name}")
         self.stages[kind][name] = stage_class
 
     def get(self, kind: str, name: str) -> type[Stage]:
@@ -69,6 +85,16 @@ def _load_entry_points(pm: pluggy.PluginManager) -> None:
             log.warning("skipping plugin %s (%s): %s", ep.name, ep.value, exc)
             continue
         pm.register(plugin, name=ep.name)
+        check_hooks(pm, ep.name)
+
+
+def check_hooks(pm: pluggy.PluginManager, name: str) -> None:
+    """A hook the spec does not know (a misspelt name) is an error naming the plugin."""
+    try:
+        pm.check_pending()
+    except pluggy.PluginValidationError as exc:
+        pm.unregister(name=name)
+        raise PluginError(f"plugin {name}: {exc}") from None
 
 
 @cache
@@ -84,9 +110,9 @@ def stage_registry(pm: pluggy.PluginManager | None = None) -> StageRegistry:
     return registry
 
 
-def compass_formats(pm: pluggy.PluginManager | None = None) -> list:
+def compass_formats(pm: pluggy.PluginManager | None = None) -> list[CompassFormat]:
     """Every compass-log format registered by the loaded plugins, built-in ones first."""
-    formats: list = []
+    formats: list[CompassFormat] = []
     (pm or plugin_manager()).hook.sweeploc_register_compass_formats(register=formats.append)
     formats.sort(key=lambda f: (not f.name.startswith(("simple", "sensorlogger")), f.name))
     return formats

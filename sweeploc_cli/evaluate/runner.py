@@ -17,6 +17,7 @@ from multiprocessing import get_context
 from pathlib import Path
 
 from sweeploc_cli.core.files import write_json_atomic
+from sweeploc_cli.core.selection import Selection
 from sweeploc_cli.errors import SweepLocError
 from sweeploc_cli.evaluate.dataset_reader import DatasetQuery
 from sweeploc_cli.evaluate.metrics import (
@@ -33,7 +34,7 @@ class EvalPlan:
     """What to run: the site, and per variant name its resolved stage selection."""
 
     site: Path
-    selections: dict[str, object]  # variant name -> pipeline.Selection
+    selections: dict[str, Selection]  # variant name -> its stages
     report_dir: Path
     plot_queries: bool = False
     threads_per_job: int = 1
@@ -96,7 +97,7 @@ def _tell(progress, query_id: str, rows: dict) -> None:
 
 def evaluate_query(plan: EvalPlan, query: DatasetQuery) -> dict:
     """{variant: row} for one query; a problem becomes the rows' `error`, never an exception."""
-    from sweeploc_cli.core.pipeline import Query, open_context
+    from sweeploc_cli.query import Query, open_context
 
     try:
         ctx = open_context(Query(plan.site, query.video, query.compass))

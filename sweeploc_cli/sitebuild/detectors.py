@@ -16,19 +16,21 @@ import hashlib
 import json
 import os
 import shutil
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 from sweeploc_cli import __version__
-from sweeploc_cli.core.files import write_json_atomic
+from sweeploc_cli.core.store import ProductKind, ProductStore, publish, staging_folder
 from sweeploc_cli.errors import InputError
 from sweeploc_cli.models.site import Site
 
 DETECTOR_SCHEMA = "sweeploc.detector"
 DETECTOR_SCHEMA_VERSION = 1
 DETECTOR_MANIFEST = "detector.json"
+DETECTORS = ProductStore(
+    ProductKind(DETECTOR_SCHEMA, DETECTOR_SCHEMA_VERSION, DETECTOR_MANIFEST, "rebuild the site")
+)
 SITE_SURVEY_FOLDER = "survey"  # a venue's own survey photos: SITE/survey/annotations.json
 DEFAULT_SURVEY_PER_LANDMARK = 15  # the paper took about 15 photos per landmark
 
@@ -62,14 +64,10 @@ def ensure_survey(
         return folder, False
     from sweeploc_cli.sim.survey import survey_site
 
-    build_folder.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=".partial-survey-", dir=build_folder))
-    try:
+    with staging_folder(folder) as staging:
         survey_site(site, staging / "out", per_landmark, seed, progress=progress)
         os.chmod(staging / "out", 0o755)
-        os.replace(staging / "out", folder)
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
+        publish(staging / "out", folder)
     for old in build_folder.glob("survey-*"):
         if old != folder:
             shutil.rmtree(old, ignore_errors=True)
@@ -109,15 +107,11 @@ def build_detector(
     # Training threads that spin while waiting collapse about 10x when another job shares
     # the cores; passive waiting costs nothing when idle. Only effective before torch loads.
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-    target.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=f".partial-{family}-", dir=target.parent))
-    os.chmod(staging, 0o755)  # mkdtemp makes it private; a build is shared by its users
     started = time.perf_counter()
-    try:
+
+    def fill(staging: Path) -> dict:
         metrics = module.build(site, survey, staging, params, progress or NullProgress())
-        manifest = {
-            "schema": DETECTOR_SCHEMA,
-            "schema_version": DETECTOR_SCHEMA_VERSION,
+        return {
             "generator": f"sweeploc {__version__} build-site",
             "family": family,
             "version": module.DETECTOR_VERSION,
@@ -131,26 +125,15 @@ def build_detector(
             "metrics": metrics,
             "elapsed_s": round(time.perf_counter() - started, 2),
         }
-        write_json_atomic(staging / DETECTOR_MANIFEST, manifest)
-        if target.exists():
-            shutil.rmtree(target)
-        os.replace(staging, target)
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
+
+    manifest = DETECTORS.write(target, fill)
     return DetectorInfo(family, target, key, manifest), False
 
 
 def read_detector(folder: Path) -> DetectorInfo | None:
     """The detector built in `folder`, or None when there is no complete one."""
-    try:
-        manifest = json.loads((folder / DETECTOR_MANIFEST).read_text())
-    except (OSError, ValueError):
-        return None
-    if (
-        not isinstance(manifest, dict)
-        or manifest.get("schema") != DETECTOR_SCHEMA
-        or manifest.get("schema_version") != DETECTOR_SCHEMA_VERSION
-    ):
+    manifest = DETECTORS.read_manifest(folder)
+    if manifest is None:
         return None
     return DetectorInfo(str(manifest.get("family")), folder, str(manifest.get("key")), manifest)
 

@@ -8,10 +8,8 @@ changing a parameter makes `locate` ask for a rebuild instead of using stale tab
 from __future__ import annotations
 
 import hashlib
-import json
 import logging
 import os
-import shutil
 import tempfile
 import time
 from pathlib import Path
@@ -20,7 +18,8 @@ import numpy as np
 import shapely
 
 from sweeploc_cli import __version__
-from sweeploc_cli.core.files import write_json_atomic, write_npz_atomic
+from sweeploc_cli.core.files import write_npz_atomic
+from sweeploc_cli.core.store import Fill, ProductKind, ProductStore
 from sweeploc_cli.errors import InputError
 from sweeploc_cli.models.site import Site, site_json_path
 from sweeploc_cli.models.site_build import SiteBuild
@@ -40,6 +39,9 @@ DEFAULT_SWEEPS = 16_000  # N_s of the paper (Table 4)
 DEFAULT_GRID_STEP_M = 0.5
 DEFAULT_SEED = 0
 MANIFEST = "build.json"
+SITE_BUILDS = ProductStore(
+    ProductKind(SCHEMA, SCHEMA_VERSION, MANIFEST, "run `sweeploc build-site` again")
+)
 
 
 def site_content_hash(site: Site) -> str:
@@ -143,35 +145,30 @@ def default_build_dirs(site: Site) -> list[Path]:
     return [site.folder / "build", cache_root / "sweeploc" / "sites" / f"{site.name}-{where}"]
 
 
-def save_site_build(build: SiteBuild, folder: Path, params: dict, elapsed_s: float) -> Path:
-    """Write the products, then the manifest last (its presence means a complete build)."""
-    folder.mkdir(parents=True, exist_ok=True)
-    (folder / MANIFEST).unlink(missing_ok=True)
-    _save_npz(folder / "transitions.npz", counts_cw=build.transition_counts_cw)
-    _save_npz(
-        folder / "visibility.npz",
-        grid_xy=build.grid_xy,
-        grid_visible=build.grid_visible,
-        covisible=build.covisible,
-    )
-    manifest = {
-        "schema": SCHEMA,
-        "schema_version": SCHEMA_VERSION,
-        "generator": f"sweeploc {__version__} build-site",
-        "site": build.site.name,
-        "site_hash": build.site_hash,
-        "params": params,
-        "landmark_ids": build.landmark_ids,
-        "grid_cells": int(len(build.grid_xy)),
-        "elapsed_s": round(elapsed_s, 2),
-        "files": ["transitions.npz", "visibility.npz"],
-    }
-    write_json_atomic(folder / MANIFEST, manifest)
-    return folder
+def site_build_fields(build: SiteBuild, params: dict, elapsed_s: float) -> Fill:
+    """fill(folder) for the store: the tables' NPZ files, then the manifest's fields."""
 
+    def fill(folder: Path) -> dict:
+        write_npz_atomic(folder / "transitions.npz", {"counts_cw": build.transition_counts_cw})
+        write_npz_atomic(
+            folder / "visibility.npz",
+            {
+                "grid_xy": build.grid_xy,
+                "grid_visible": build.grid_visible,
+                "covisible": build.covisible,
+            },
+        )
+        return {
+            "generator": f"sweeploc {__version__} build-site",
+            "site": build.site.name,
+            "site_hash": build.site_hash,
+            "params": params,
+            "landmark_ids": build.landmark_ids,
+            "grid_cells": int(len(build.grid_xy)),
+            "elapsed_s": round(elapsed_s, 2),
+        }
 
-def _save_npz(path: Path, **arrays) -> None:
-    write_npz_atomic(path, arrays)
+    return fill
 
 
 def find_site_build(site: Site, folders: list[Path] | None = None) -> tuple[Path | None, str]:
@@ -196,13 +193,7 @@ def find_site_build(site: Site, folders: list[Path] | None = None) -> tuple[Path
 
 
 def _read_manifest(folder: Path) -> dict | None:
-    try:
-        manifest = json.loads((folder / MANIFEST).read_text())
-    except (OSError, ValueError):
-        return None
-    if manifest.get("schema") != SCHEMA or manifest.get("schema_version") != SCHEMA_VERSION:
-        return None
-    return manifest
+    return SITE_BUILDS.read_manifest(folder)
 
 
 def load_site_build(site: Site, folders: list[Path] | None = None) -> SiteBuild:
@@ -258,17 +249,8 @@ def build_site(
     target = _writable_folder(folders)
     started = time.perf_counter()
     build = compute_site_build(site, sweeps, grid_step_m, seed, progress)
-    # Compute into a staging folder so an interrupted build never looks complete.
-    staging = Path(tempfile.mkdtemp(prefix=".partial-build-", dir=target.parent))
-    os.chmod(staging, 0o755)  # mkdtemp makes it private; a build is shared by its users
-    try:
-        save_site_build(build, staging, params, time.perf_counter() - started)
-        if target.exists():
-            _keep_vision_products(target, staging)
-            shutil.rmtree(target)
-        os.replace(staging, target)
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
+    fill = site_build_fields(build, params, time.perf_counter() - started)
+    SITE_BUILDS.write(target, fill, carry=_keep_vision_products)
     return target, False
 
 

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sweeploc_cli.core.settings import Setting
 from sweeploc_cli.core.stage import Artifact, Stage
 from sweeploc_cli.errors import InputError
 from sweeploc_cli.vision.detector import LandmarkDetector
@@ -26,21 +27,34 @@ class DetectorStage(Stage):
     kind = "detect"
     family = ""  # the detector family (vision/detector.py FAMILIES)
     uses = ("video", "compass", "camera", "site")
-    conf_ranges = {
-        "delta": "0..1",
-        "turn_fraction": ">0",
-        "max_gap_frames": ">=1",
-        "landmark_ratio": "0..1",
-        "landmark_seed": ">=0",
-    }
-    default_conf = {
-        "delta": 0.5,  # paper 7.3: ROIs below this confidence (1 - p_background) are dropped
-        "schedule": "compass",  # start frames by camera turn; "every": all frames (slow)
-        "turn_fraction": 0.5,  # detect again after turning this share of the field of view
-        "max_gap_frames": 30,  # ... or after this many frames, whichever comes first
-        "landmark_ratio": 1.0,  # share of the landmarks in the database (paper Fig. 20)
-        "landmark_seed": 0,  # which ones, when the ratio is below 1
-    }
+    settings = (
+        Setting(
+            "delta",
+            0.5,
+            "paper 7.3: ROIs below this confidence (1 - p_background) are dropped",
+            range="0..1",
+        ),
+        Setting("schedule", "compass", 'start frames by camera turn; "every": all frames (slow)'),
+        Setting(
+            "turn_fraction",
+            0.5,
+            "detect again after turning this share of the field of view",
+            range=">0",
+        ),
+        Setting(
+            "max_gap_frames",
+            30,
+            "... or after this many frames, whichever comes first",
+            range=">=1",
+        ),
+        Setting(
+            "landmark_ratio",
+            1.0,
+            "share of the landmarks in the database (paper Fig. 20)",
+            range="0..1",
+        ),
+        Setting("landmark_seed", 0, "which ones, when the ratio is below 1", range=">=0"),
+    )
 
     def input_digests(self, ctx) -> dict:
         weights = self.conf.get("weights")

@@ -15,6 +15,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from sweeploc_cli.core.files import write_npz_atomic
 from sweeploc_cli.errors import InputError
 
 INDEX_NPZ = "sift_index.npz"
@@ -66,20 +67,23 @@ class SiftIndex:
         return self.reference_landmark[self.reference_id]
 
     def save(self, folder: Path, info: dict) -> None:
-        np.savez(
+        write_npz_atomic(
             folder / INDEX_NPZ,
-            landmark_ids=np.array(self.landmark_ids, dtype=str),
-            descriptors=self.descriptors,
-            keypoint_xy=self.keypoint_xy,
-            keypoint_size=self.keypoint_size,
-            keypoint_angle=self.keypoint_angle,
-            reference_id=self.reference_id,
-            reference_landmark=self.reference_landmark,
-            reference_kind=self.reference_kind,
-            reference_size=self.reference_size,
-            reference_corners=self.reference_corners,
-            reference_group=self.reference_group,
-            reference_thumbnail=self.reference_thumbnail,
+            compressed=False,
+            arrays=dict(
+                landmark_ids=np.array(self.landmark_ids, dtype=str),
+                descriptors=self.descriptors,
+                keypoint_xy=self.keypoint_xy,
+                keypoint_size=self.keypoint_size,
+                keypoint_angle=self.keypoint_angle,
+                reference_id=self.reference_id,
+                reference_landmark=self.reference_landmark,
+                reference_kind=self.reference_kind,
+                reference_size=self.reference_size,
+                reference_corners=self.reference_corners,
+                reference_group=self.reference_group,
+                reference_thumbnail=self.reference_thumbnail,
+            ),
         )
         header = {"schema": INDEX_SCHEMA, "schema_version": INDEX_SCHEMA_VERSION, **info}
         (folder / INDEX_JSON).write_text(json.dumps(header, indent=1, allow_nan=False))

@@ -30,6 +30,8 @@ from pathlib import Path
 import numpy as np
 from sweep_frames import sweep_frames
 
+from sweeploc_cli.geometry.boxes import iou_matrix
+
 REPO = Path(__file__).resolve().parent.parent
 DATASET = REPO / "benchmarks" / ".cache" / "food_plaza-50-seed1"
 
@@ -37,12 +39,6 @@ DATASET = REPO / "benchmarks" / ".cache" / "food_plaza-50-seed1"
 def parse_range(text: str) -> list[int]:
     low, _, high = text.partition("-")
     return list(range(int(low), int(high or low) + 1))
-
-
-def iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    from sweeploc_cli.vision.cnn_augment import box_iou
-
-    return box_iou(a, b) if len(a) and len(b) else np.zeros((len(a), len(b)))
 
 
 def centre_inside(dets: np.ndarray, truth: np.ndarray) -> np.ndarray:
@@ -105,13 +101,13 @@ def evaluate(detector, frames, delta: float, min_box_px: float, detect_every: in
         keep = (1.0 - probs[:, -1]) >= delta
         boxes = boxes[keep]
         counts["dets"] += len(boxes)
-        match = (iou(boxes, truth) >= 0.5) | centre_inside(boxes, truth)
+        match = (iou_matrix(boxes, truth) >= 0.5) | centre_inside(boxes, truth)
         counts["boards"] += len(truth)
         counts["found"] += int(match.any(0).sum()) if len(boxes) else 0
         if len(boxes) and len(truth):
-            best = iou(boxes, truth).max(0)
+            best = iou_matrix(boxes, truth).max(0)
             hit_iou += list(best[match.any(0)])
-        touches = (iou(boxes, all_truth) >= 0.1) | centre_inside(boxes, all_truth)
+        touches = (iou_matrix(boxes, all_truth) >= 0.1) | centre_inside(boxes, all_truth)
         counts["true_dets"] += int(touches.any(1).sum()) if len(all_truth) else 0
         counts["fp"] += int((~touches.any(1)).sum()) if len(all_truth) else len(boxes)
 

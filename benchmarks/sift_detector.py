@@ -26,6 +26,8 @@ import cv2
 import numpy as np
 from sweep_frames import sweep_frames
 
+from sweeploc_cli.geometry.boxes import iou
+
 REPO = Path(__file__).resolve().parent.parent
 CACHE = Path(__file__).resolve().parent / ".cache"
 HEIGHT_BINS = [12, 20, 30, 45, 60, np.inf]  # board height bins, px at 800x600
@@ -57,13 +59,6 @@ def ensure_index(site, survey, params: dict, rebuild: bool) -> tuple[Path, dict]
     metrics = sift_detector.build(site, survey, folder, params, NullProgress())
     metrics_path.write_text(json.dumps(metrics))
     return folder, metrics
-
-
-def iou(a, b) -> float:
-    ix = max(0.0, min(a[0] + a[2], b[0] + b[2]) - max(a[0], b[0]))
-    iy = max(0.0, min(a[1] + a[3], b[1] + b[3]) - max(a[1], b[1]))
-    union = a[2] * a[3] + b[2] * b[3] - ix * iy
-    return ix * iy / union if union > 0 else 0.0
 
 
 def hits(box, truth_box) -> bool:

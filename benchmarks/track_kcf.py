@@ -29,18 +29,12 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 
 from sweeploc_cli.evaluate.metrics import identification_accuracy, position_error_m  # noqa: E402
+from sweeploc_cli.geometry.boxes import iou
 
 REPO = Path(__file__).resolve().parent.parent
 DATASET = REPO / "benchmarks" / ".cache" / "food_plaza-50-seed1"
 SITE = REPO / "site_packs" / "food_plaza"
 MIN_VISIBLE, MIN_BOX_PX, GAP_FRAMES = 0.5, 12.0, 5  # what detect=oracle can see (its defaults)
-
-
-def iou(a, b) -> float:
-    iw = max(0.0, min(a[0] + a[2], b[0] + b[2]) - max(a[0], b[0]))
-    ih = max(0.0, min(a[1] + a[3], b[1] + b[3]) - max(a[1], b[1]))
-    inter = iw * ih
-    return inter / max(a[2] * a[3] + b[2] * b[3] - inter, 1e-9)
 
 
 def crossings(truth: dict) -> list[tuple[str, int, int]]:

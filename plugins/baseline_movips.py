@@ -19,14 +19,10 @@ from sweeploc_cli.core.stage import NEVER_DEFAULT, Artifact, Stage
 from sweeploc_cli.errors import InputError
 from sweeploc_cli.geometry.triangulation import bearings_deg, wrap_deg
 from sweeploc_cli.stagekit.filter_input import read_identify, resolve_direction
-from sweeploc_cli.stagekit.locate_result import (
-    Locator,
-    failure,
-    location_result,
-    observations_of,
-    snap_to_accessible,
-    usable_sightings,
-)
+from sweeploc_cli.stagekit.floor import snap_to_accessible
+from sweeploc_cli.stagekit.location_record import failure, location_result
+from sweeploc_cli.stagekit.locator import Locator
+from sweeploc_cli.stagekit.sightings import observations_of, usable_sightings
 
 log = logging.getLogger(__name__)
 DATABASE_SETTINGS = ("per_landmark", "seed")

@@ -21,13 +21,9 @@ from sweeploc_cli.core.stage import NEVER_DEFAULT, Artifact, Stage
 from sweeploc_cli.errors import InputError
 from sweeploc_cli.geometry.triangulation import bearings_deg, crb_position_covariance, wrap_deg
 from sweeploc_cli.stagekit.filter_input import read_identify, resolve_direction
-from sweeploc_cli.stagekit.locate_result import (
-    Locator,
-    crb_or_none,
-    failure,
-    location_result,
-    snap_to_accessible,
-)
+from sweeploc_cli.stagekit.floor import snap_to_accessible
+from sweeploc_cli.stagekit.location_record import crb_or_none, failure, location_result
+from sweeploc_cli.stagekit.locator import Locator
 
 log = logging.getLogger(__name__)
 DATABASE_SETTINGS = ("per_landmark", "benchmarks", "seed")

@@ -12,10 +12,8 @@ import numpy as np
 
 from sweeploc_cli.core.hookspecs import hookimpl
 from sweeploc_cli.core.settings import Setting
-from sweeploc_cli.stagekit.locate_result import (
-    CompassErrorProblem,
-    Locator,
-)
+from sweeploc_cli.stagekit.compass_error import CompassErrorProblem
+from sweeploc_cli.stagekit.locator import Locator
 
 log = logging.getLogger(__name__)
 

@@ -19,15 +19,15 @@ from sweeploc_cli.geometry.triangulation import (
     pairwise_intersections,
     wrap_deg,
 )
-from sweeploc_cli.stagekit.locate_result import (
-    Locator,
+from sweeploc_cli.stagekit.floor import snap_to_accessible
+from sweeploc_cli.stagekit.location_record import (
     crb_or_none,
     failure,
     intersection_records,
     location_result,
-    snap_to_accessible,
     spread_covariance,
 )
+from sweeploc_cli.stagekit.locator import Locator
 
 log = logging.getLogger(__name__)
 

@@ -39,15 +39,15 @@ from sweeploc_cli.geometry.triangulation import (
     weighted_centre,
     wrap_deg,
 )
-from sweeploc_cli.stagekit.locate_result import (
-    Locator,
-    Sightings,
+from sweeploc_cli.stagekit.floor import snap_to_accessible
+from sweeploc_cli.stagekit.location_record import (
     crb_or_none,
     failure,
     intersection_records,
     location_result,
-    snap_to_accessible,
 )
+from sweeploc_cli.stagekit.locator import Locator
+from sweeploc_cli.stagekit.sightings import Sightings
 
 log = logging.getLogger(__name__)
 

@@ -13,6 +13,7 @@ import numpy as np
 from sweeploc_cli.core.hookspecs import hookimpl
 from sweeploc_cli.core.settings import Setting
 from sweeploc_cli.core.stage import Artifact, Stage
+from sweeploc_cli.geometry.boxes import iou_matrix
 from sweeploc_cli.stagekit.tracks import merge_fragments, roi_bearings_deg
 
 
@@ -67,7 +68,7 @@ class IouTracker(Stage):
             predicted = np.array(
                 [_predict(t["box"], t["frame"], frame, ctx) for t in open_tracks]
             ).reshape(-1, 4)
-            cost = 1.0 - _iou(_grow(predicted, margin), _grow(boxes[rows], margin))
+            cost = 1.0 - iou_matrix(_grow(predicted, margin), _grow(boxes[rows], margin))
             if self.conf["same_class"] and len(open_tracks) and len(rows):
                 top_new = probs[rows, :-1].argmax(axis=1)
                 top_old = np.array([t["top"] for t in open_tracks])
@@ -136,21 +137,6 @@ def _grow(boxes: np.ndarray, margin: float) -> np.ndarray:
     grown[:, :2] -= margin
     grown[:, 2:] += 2 * margin
     return grown
-
-
-def _iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(len(a), len(b)) intersection over union of xywh boxes."""
-    if not len(a) or not len(b):
-        return np.zeros((len(a), len(b)))
-    ax0, ay0 = a[:, None, 0], a[:, None, 1]
-    ax1, ay1 = ax0 + a[:, None, 2], ay0 + a[:, None, 3]
-    bx0, by0 = b[None, :, 0], b[None, :, 1]
-    bx1, by1 = bx0 + b[None, :, 2], by0 + b[None, :, 3]
-    iw = np.clip(np.minimum(ax1, bx1) - np.maximum(ax0, bx0), 0, None)
-    ih = np.clip(np.minimum(ay1, by1) - np.maximum(ay0, by0), 0, None)
-    inter = iw * ih
-    union = a[:, None, 2] * a[:, None, 3] + b[None, :, 2] * b[None, :, 3] - inter
-    return inter / np.maximum(union, 1e-9)
 
 
 @hookimpl

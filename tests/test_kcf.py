@@ -12,6 +12,7 @@ from sweeploc_cli.core.pipeline import run_pipeline
 from sweeploc_cli.core.registry import stage_registry
 from sweeploc_cli.core.selection import resolve_selection
 from sweeploc_cli.errors import InputError
+from sweeploc_cli.geometry.boxes import iou_matrix
 from sweeploc_cli.geometry.camera import Intrinsics
 from sweeploc_cli.models.site import load_site
 from sweeploc_cli.query import Query, open_context
@@ -21,7 +22,6 @@ from sweeploc_cli.vision.kcf_tracking import (
     BidirectionalKcfTracker,
     KcfSettings,
     RotationMotion,
-    iou_matrix,
 )
 from sweeploc_cli.vision.schedule import start_frames
 from sweeploc_plugins.track_kcf import KcfTracker, read_ahead

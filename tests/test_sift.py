@@ -8,6 +8,7 @@ import pytest
 from conftest import TINY_SITE
 
 from sweeploc_cli.errors import InputError
+from sweeploc_cli.geometry.boxes import iou
 from sweeploc_cli.models.site import load_site
 from sweeploc_cli.sim.signboards import make_signboard
 from sweeploc_cli.vision import detector, sift_detector
@@ -44,12 +45,6 @@ def paste(frame: np.ndarray, board: np.ndarray, quad) -> np.ndarray:
 def box_of(quad) -> np.ndarray:
     q = np.float32(quad)
     return np.concatenate([q.min(0), q.max(0) - q.min(0)])
-
-
-def iou(a, b) -> float:
-    ix = max(0.0, min(a[0] + a[2], b[0] + b[2]) - max(a[0], b[0]))
-    iy = max(0.0, min(a[1] + a[3], b[1] + b[3]) - max(a[1], b[1]))
-    return ix * iy / (a[2] * a[3] + b[2] * b[3] - ix * iy)
 
 
 # A board slightly turned away: its right side shorter, as a board seen from the left.

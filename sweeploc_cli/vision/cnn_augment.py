@@ -20,6 +20,7 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
+from sweeploc_cli.geometry.boxes import iou_matrix
 from sweeploc_cli.vision.cnn_model import crop_regions, extract_crops
 
 
@@ -252,19 +253,9 @@ def random_background_box(
         h = _log_uniform(rng, 0.03, 0.4) * height
         w = min(h * _log_uniform(rng, 0.4, 3.0), 0.9 * width)
         box = np.array([rng.uniform(0, width - w), rng.uniform(0, height - h), w, h])
-        if len(boards) == 0 or box_iou(box[None], boards).max() < 0.2:
+        if len(boards) == 0 or iou_matrix(box[None], boards).max() < 0.2:
             return box
     return None
-
-
-def box_iou(a_xywh: np.ndarray, b_xywh: np.ndarray) -> np.ndarray:
-    """(n, m) intersection over union of two sets of xywh boxes."""
-    a = np.asarray(a_xywh, np.float64).reshape(-1, 1, 4)
-    b = np.asarray(b_xywh, np.float64).reshape(1, -1, 4)
-    w = np.minimum(a[..., 0] + a[..., 2], b[..., 0] + b[..., 2]) - np.maximum(a[..., 0], b[..., 0])
-    h = np.minimum(a[..., 1] + a[..., 3], b[..., 1] + b[..., 3]) - np.maximum(a[..., 1], b[..., 1])
-    inter = np.clip(w, 0, None) * np.clip(h, 0, None)
-    return inter / np.maximum(a[..., 2] * a[..., 3] + b[..., 2] * b[..., 3] - inter, 1e-9)
 
 
 def _start_offset(rng, tile: int, canvas: int) -> int:

@@ -16,10 +16,10 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
+from sweeploc_cli.geometry.boxes import iou_matrix
 from sweeploc_cli.vision.cnn_augment import (
     NO_AUGMENTATION,
     AugmentConfig,
-    box_iou,
     classifier_crop,
     locator_sample,
     pyramid,
@@ -226,7 +226,7 @@ def mine_hard_negatives(model: BoardLocator, data: TrainImages, params: dict, pr
         boxes = boxes / scale
         truth = data.locator_boxes[index]
         if len(truth):
-            boxes = boxes[box_iou(boxes, truth).max(1) < 0.2] if len(boxes) else boxes
+            boxes = boxes[iou_matrix(boxes, truth).max(1) < 0.2] if len(boxes) else boxes
         to_classifier = data.classifier[index][0].shape[1] / levels[0].shape[1]
         found.extend((index, b * to_classifier) for b in boxes if b[2] >= 2 and b[3] >= 2)
         last = index + 1 == len(data.locator)

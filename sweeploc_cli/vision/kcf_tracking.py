@@ -34,6 +34,8 @@ import cv2
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from sweeploc_cli.geometry.boxes import iou_matrix
+
 
 @dataclass(frozen=True)
 class KcfSettings:
@@ -185,26 +187,6 @@ def _clip_box(box: np.ndarray, width: int, height: int) -> np.ndarray:
     x0, y0 = max(box[0], 0.0), max(box[1], 0.0)
     x1, y1 = min(box[0] + box[2], width), min(box[1] + box[3], height)
     return np.array([x0, y0, max(x1 - x0, 1.0), max(y1 - y0, 1.0)])
-
-
-def iou_matrix(a: np.ndarray, b: np.ndarray, margin: float = 0.0) -> np.ndarray:
-    """(len(a), len(b)) intersection over union of xywh boxes, each grown by margin first."""
-    a = np.asarray(a, float).reshape(-1, 4).copy()
-    b = np.asarray(b, float).reshape(-1, 4).copy()
-    for boxes in (a, b):
-        boxes[:, :2] -= margin
-        boxes[:, 2:] += 2 * margin
-    ax0, ay0 = a[:, None, 0], a[:, None, 1]
-    bx0, by0 = b[None, :, 0], b[None, :, 1]
-    iw = np.clip(
-        np.minimum(ax0 + a[:, None, 2], bx0 + b[None, :, 2]) - np.maximum(ax0, bx0), 0, None
-    )
-    ih = np.clip(
-        np.minimum(ay0 + a[:, None, 3], by0 + b[None, :, 3]) - np.maximum(ay0, by0), 0, None
-    )
-    inter = iw * ih
-    union = a[:, None, 2] * a[:, None, 3] + b[None, :, 2] * b[None, :, 3] - inter
-    return inter / np.maximum(union, 1e-9)
 
 
 def create_kcf():

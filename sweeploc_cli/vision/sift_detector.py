@@ -19,6 +19,7 @@ import cv2
 import numpy as np
 
 from sweeploc_cli.errors import InputError
+from sweeploc_cli.geometry.boxes import iou
 from sweeploc_cli.vision.detector import LandmarkDetector, empty_detections
 from sweeploc_cli.vision.sift_index import (
     KIND_BACKGROUND,
@@ -346,7 +347,7 @@ def resolve_overlaps(candidates, overlap_iou: float) -> list:
     """
     kept: list = []
     for support, landmark, box in sorted(candidates, key=lambda c: -c[0]):
-        host = next((k for k in kept if _iou(k[2], box) >= overlap_iou), None)
+        host = next((k for k in kept if iou(k[2], box) >= overlap_iou), None)
         if host is None:
             kept.append((support, landmark, box, {}))
         elif landmark != host[1]:
@@ -407,11 +408,3 @@ def _clip_box(quad, width, height):
     if x1 - x0 < 3 or y1 - y0 < 3:
         return None
     return [float(x0), float(y0), float(x1 - x0), float(y1 - y0)]
-
-
-def _iou(a, b) -> float:
-    ix = max(0.0, min(a[0] + a[2], b[0] + b[2]) - max(a[0], b[0]))
-    iy = max(0.0, min(a[1] + a[3], b[1] + b[3]) - max(a[1], b[1]))
-    inter = ix * iy
-    union = a[2] * a[3] + b[2] * b[3] - inter
-    return inter / union if union > 0 else 0.0

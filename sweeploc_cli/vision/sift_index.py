@@ -17,6 +17,7 @@ import numpy as np
 
 from sweeploc_cli.core.files import write_npz_atomic
 from sweeploc_cli.errors import InputError
+from sweeploc_cli.geometry.boxes import iou
 
 INDEX_NPZ = "sift_index.npz"
 INDEX_JSON = "sift_index.json"
@@ -378,10 +379,8 @@ def _register(matcher, crop_feats, board_xy, board_desc, board_corners, crop: Re
     if not cv2.isContourConvex(quad):
         return None
     box = crop.corners
-    return h if _box_iou(quad.min(0), quad.max(0), box[0], box[2]) >= 0.5 else None
+    return h if iou(_xywh(quad.min(0), quad.max(0)), _xywh(box[0], box[2])) >= 0.5 else None
 
 
-def _box_iou(a0, a1, b0, b1) -> float:
-    inter = np.prod(np.clip(np.minimum(a1, b1) - np.maximum(a0, b0), 0, None))
-    union = np.prod(a1 - a0) + np.prod(b1 - b0) - inter
-    return float(inter / union) if union > 0 else 0.0
+def _xywh(corner0, corner1) -> np.ndarray:
+    return np.concatenate([corner0, np.asarray(corner1) - corner0])

@@ -1,0 +1,150 @@
+"""location.json's dict as every locate stage writes it: rounded, finite, one shape.
+
+Successful (`location_result`) or failed (`failure`, with a reason and the landmarks seen).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import numpy as np
+
+from sweeploc_cli.geometry.triangulation import crb_radius_m
+from sweeploc_cli.stagekit.sightings import Sightings
+
+log = logging.getLogger(__name__)
+
+DECIMALS = 4
+
+
+def _landmark_records(sightings: Sightings, residuals: list, inlier) -> list[dict]:
+    """location.json's `landmarks`: one record per landmark used (or seen, on failure)."""
+    return [
+        {
+            "id": sightings.ids[n],
+            "bearing_deg": _num(sightings.bearing_deg[n]),
+            "residual_deg": residuals[n],
+            "inlier": bool(inlier[n]),
+            "t_s": _num(sightings.t_s[n]),
+            "confidence": _num(sightings.confidence[n]),
+        }
+        for n in range(len(sightings))
+    ]
+
+
+def failure(method: str, reason: str, sightings: Sightings | None = None) -> dict:
+    """A failed localization: success False with a reason; the landmarks that were seen."""
+    log.info("locate=%s failed: %s", method, reason)
+    landmarks = []
+    if sightings is not None:
+        n = len(sightings)
+        landmarks = _landmark_records(sightings, [None] * n, np.zeros(n, bool))
+    return {
+        "success": False,
+        "reason": reason,
+        "xy_m": None,
+        "uncertainty_m": None,
+        "covariance_m2": None,
+        "crb_m": None,
+        "compass_bias_deg": None,
+        "compass_errors_deg": None,
+        "landmarks": landmarks,
+        "intersections": [],
+        "method": method,
+    }
+
+
+def too_few_landmarks(method: str, sightings: Sightings, needed: int = 2) -> dict | None:
+    """The failure for fewer than `needed` usable landmarks, or None when there are enough."""
+    if len(sightings) >= needed:
+        return None
+    if not len(sightings):
+        return failure(method, "no landmark was recognised in the video", sightings)
+    return failure(
+        method, f"fewer than {needed} usable landmarks (got {len(sightings)})", sightings
+    )
+
+
+def location_result(
+    method: str,
+    sightings: Sightings,
+    xy,
+    covariance,
+    residual_deg,
+    inlier,
+    crb_m: float | None,
+    intersections: list[dict],
+    compass_bias_deg: float | None = None,
+    compass_errors_deg: np.ndarray | None = None,
+) -> dict:
+    """A successful localization as location.json's dict (finite, rounded numbers)."""
+    xy = np.asarray(xy, float)
+    if xy.shape != (2,) or not np.isfinite(xy).all():
+        raise ValueError(f"the estimated position must be a finite (x, y), got {xy!r}")
+    cov = None if covariance is None else np.asarray(covariance, float)
+    if cov is not None and (cov.shape != (2, 2) or not np.isfinite(cov).all()):
+        cov = None
+    uncertainty = None if cov is None else math.sqrt(max(float(np.trace(cov)), 0.0))
+    errors = None
+    if compass_errors_deg is not None:
+        errors = {
+            landmark: _num(e) for landmark, e in zip(sightings.ids, compass_errors_deg, strict=True)
+        }
+    landmarks = _landmark_records(sightings, [_num(r) for r in residual_deg], inlier)
+    return {
+        "success": True,
+        "reason": None,
+        "xy_m": [_num(xy[0]), _num(xy[1])],
+        "uncertainty_m": _num(uncertainty),
+        "covariance_m2": None if cov is None else [[_num(v, 6) for v in row] for row in cov],
+        "crb_m": _num(crb_m),
+        "compass_bias_deg": _num(compass_bias_deg),
+        "compass_errors_deg": errors,
+        "landmarks": landmarks,
+        "intersections": intersections,
+        "method": method,
+    }
+
+
+def intersection_records(ids: list[str], pairs, xy, valid, weights) -> list[dict]:
+    """The valid pairwise intersections as JSON records."""
+    i, j = pairs
+    return [
+        {
+            "pair": [ids[i[m]], ids[j[m]]],
+            "xy_m": [_num(xy[m, 0]), _num(xy[m, 1])],
+            "weight": _num(weights[m], 6),
+        }
+        for m in np.flatnonzero(valid)
+        if np.isfinite(xy[m]).all()
+    ]
+
+
+def crb_or_none(xy, sightings: Sightings, sigma_deg: float, bias_prior_deg: float) -> float | None:
+    """The position CRB radius (m) for these landmarks, None when undetermined."""
+    if len(sightings) == 0:
+        return None
+    value = crb_radius_m(xy, sightings.xy, sigma_deg, bias_prior_deg)
+    return value if math.isfinite(value) else None
+
+
+def spread_covariance(points, weights, centre) -> np.ndarray | None:
+    """Weighted covariance (2, 2) of points about centre; None without positive weight."""
+    points = np.asarray(points, float).reshape(-1, 2)
+    weights = np.asarray(weights, float)
+    if not len(points) or weights.sum() <= 0:
+        return None
+    d = points - np.asarray(centre, float)
+    return np.einsum("m,mi,mj->ij", weights, d, d) / weights.sum()
+
+
+def _num(value, decimals: int = DECIMALS):
+    """A rounded finite float, or None for None (non-finite values are a bug upstream)."""
+    if value is None:
+        return None
+    value = float(value)
+    if not math.isfinite(value):
+        raise ValueError(f"non-finite number in a location result: {value}")
+    rounded = round(value, decimals)
+    return 0.0 if rounded == 0 else rounded

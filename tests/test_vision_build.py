@@ -14,7 +14,8 @@ from sweeploc_cli.errors import InputError
 from sweeploc_cli.models.site import load_site
 from sweeploc_cli.models.video_source import VideoSource
 from sweeploc_cli.sitebuild.detectors import current_detector
-from sweeploc_cli.sitebuild.tables import build_site, build_vision, load_site_build
+from sweeploc_cli.sitebuild.run import build_vision
+from sweeploc_cli.sitebuild.tables import build_site, load_site_build
 from sweeploc_cli.vision import detector as detector_module
 from sweeploc_cli.vision.schedule import start_frames
 from sweeploc_cli.vision.survey_data import SurveyData

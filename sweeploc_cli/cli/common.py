@@ -110,5 +110,14 @@ def load_site_or_fail(path):
         raise
 
 
+def open_site_or_fail(path, registry=None):
+    """The api.Site of `path` (site pack and build loaded), or one clear line why not."""
+    from sweeploc_cli.api import Site
+    from sweeploc_cli.sitebuild.tables import load_site_build
+
+    model = load_site_or_fail(path)
+    return Site(model, load_site_build(model), registry)
+
+
 def emit_json(obj) -> None:
     click.echo(json.dumps(obj, indent=1, allow_nan=False, ensure_ascii=False))

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import click
 
-from sweeploc_cli.cli.common import load_site_or_fail, progress_bar, stdout
+from sweeploc_cli.cli.common import load_site_or_fail, open_site_or_fail, progress_bar, stdout
 from sweeploc_cli.cli.pipeline import landmarks_table
 
 BUNDLED_SITE = Path(__file__).resolve().parent.parent / "site_packs" / "food_plaza"
@@ -39,14 +39,9 @@ def demo_cmd(site: Path, seed: int | None, out: Path) -> None:
     """Build SITE if needed, render one sweep at a random spot, localize it, and plot it."""
     import numpy as np
 
-    from sweeploc_cli.cli.pipeline import build_if_needed
+    from sweeploc_cli.cli.pipeline import build_if_needed, localizing_bar
     from sweeploc_cli.core.files import ensure_writable_dir
-    from sweeploc_cli.core.pipeline import run_pipeline
     from sweeploc_cli.core.registry import stage_registry
-    from sweeploc_cli.core.selection import resolve_selection
-    from sweeploc_cli.core.workspace import Workspace
-    from sweeploc_cli.plot import plot_location
-    from sweeploc_cli.query import Query, open_context
     from sweeploc_cli.sim.clip import SimParams, simulate_clip, sweep_clearance_m
     from sweeploc_cli.sim.dataset_writer import spread_positions
 
@@ -63,26 +58,20 @@ def demo_cmd(site: Path, seed: int | None, out: Path) -> None:
     with progress_bar() as bar:
         task = bar.add_task("rendering the sweep", total=None)
         truth = simulate_clip(loaded, params, sweep, progress=lambda k: bar.advance(task, k))
-    ctx = open_context(Query(site, sweep / "video.mp4", sweep / "compass.csv"))
-    selection = resolve_selection(registry, build=ctx.build)
     run_folder = out / "sweep.sweeploc"
     shutil.rmtree(run_folder, ignore_errors=True)  # a new sweep: nothing to reuse
-    with progress_bar() as bar:
-        task = bar.add_task("localizing", total=5)
-
-        def tell(kind, status):
-            bar.update(task, description=f"{kind}: {status}")
-            if status != "running":
-                bar.advance(task)
-
-        result = run_pipeline(ctx, selection, Workspace(run_folder), registry, progress=tell)
-    location = result.artifacts["locate"].data
+    opened = open_site_or_fail(site, registry)
+    with localizing_bar(5) as tell:
+        result = opened.locate(
+            sweep / "video.mp4", sweep / "compass.csv", work=run_folder, progress=tell
+        )
     plan = out / "plan.png"
-    plot_location(ctx, result.artifacts, location, plan)
-    _print_demo(loaded, seed, truth, result, location, plan, time.perf_counter() - started)
+    opened.plot(result, plan)
+    _print_demo(loaded, seed, truth, result, plan, time.perf_counter() - started)
 
 
-def _print_demo(site, seed, truth, result, location, plan: Path, elapsed_s: float) -> None:
+def _print_demo(site, seed, truth, result, plan: Path, elapsed_s: float) -> None:
+    location = result.as_dict()
     stdout.print(
         f"[bold]{site.name}[/]: sweep (seed {seed}) of {truth['duration_s']:.1f} s, "
         f"{truth['sweep']['sweep_deg']:.0f} deg {truth['sweep']['direction']}"
@@ -97,5 +86,5 @@ def _print_demo(site, seed, truth, result, location, plan: Path, elapsed_s: floa
         stdout.print(f"estimate  ({x:.2f}, {y:.2f}) m: error [bold]{error:.2f} m[/]")
     else:
         stdout.print(f"estimate  none: {location.get('reason')}")
-    timings = ", ".join(f"{k} {r.elapsed_s:.2f}" for k, r in result.records.items())
+    timings = ", ".join(f"{k} {s:.2f}" for k, s in result.timings_s.items() if k != "total")
     stdout.print(f"stages (s): {timings}; demo took {elapsed_s:.1f} s; floor plan: {plan}")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import sys
+from contextlib import contextmanager
 from pathlib import Path
 
 import click
@@ -16,6 +17,7 @@ from sweeploc_cli.cli.common import (
     emit_json,
     group_settings,
     load_site_or_fail,
+    open_site_or_fail,
     progress_bar,
     stderr,
     stdout,
@@ -147,34 +149,41 @@ def build_site_cmd(
     site, sweeps, grid_step_m, detector, survey_per_landmark, seed, force, as_json
 ) -> None:
     """Build a site: HMM transitions, visibility tables, survey and detectors (all cached)."""
-    from sweeploc_cli.sitebuild.tables import build_site, build_vision
+    from sweeploc_cli.sitebuild.run import build_everything
     from sweeploc_cli.vision.detector import FAMILIES
 
     loaded = load_site_or_fail(site)
     families = {"all": list(FAMILIES), "none": []}.get(detector, [detector])
     with progress_bar() as bar:
-        report = _step_reporter(bar)
-        folder, reused = build_site(loaded, None, sweeps, grid_step_m, seed, force, report)
-        survey_advance = _survey_reporter(bar, survey_per_landmark * len(loaded.landmarks))
-        detectors = build_vision(
-            loaded, folder, families, survey_per_landmark, seed, force,
-            _RichBuildProgress(bar), survey_advance,
-        )  # fmt: skip
-    summary = {
-        "site": loaded.name,
-        "build": str(folder),
-        "reused": reused,
-        "sweeps": sweeps,
-        "detectors": detectors,
-    }
+        summary = build_everything(
+            loaded,
+            sweeps=sweeps,
+            grid_step_m=grid_step_m,
+            detectors=families,
+            survey_per_landmark=survey_per_landmark,
+            seed=seed,
+            force=force,
+            progress=rich_build_reporter(bar, survey_per_landmark * len(loaded.landmarks)),
+        )
     if as_json:
         emit_json(summary)
         return
-    verb = "up to date" if reused else "built"
-    stdout.print(f"site {loaded.name} {verb}: {folder}")
-    for d in detectors:
+    verb = "up to date" if summary["reused"] else "built"
+    stdout.print(f"site {loaded.name} {verb}: {summary['build']}")
+    for d in summary["detectors"]:
         how = "up to date" if d["reused"] else f"built in {d['elapsed_s']:.0f} s"
         stdout.print(f"detector {d['detector']} {how}: {d['folder']}")
+
+
+def rich_build_reporter(bar, survey_total: int):
+    """A sitebuild.run.BuildReporter drawing on the command's rich progress bar."""
+    from sweeploc_cli.sitebuild.run import BuildReporter
+
+    return BuildReporter(
+        tables=_step_reporter(bar),
+        survey=_survey_reporter(bar, survey_total),
+        detectors=_RichBuildProgress(bar),
+    )
 
 
 def _step_reporter(bar):
@@ -267,61 +276,53 @@ def locate_cmd(
     plot,
 ) -> None:
     """Localize one sweep: VIDEO plus its COMPASS log on the floor plan of SITE."""
-    from sweeploc_cli.core.context import Prior
-    from sweeploc_cli.core.pipeline import check_stage_inputs
     from sweeploc_cli.core.registry import stage_registry
     from sweeploc_cli.core.selection import resolve_selection
     from sweeploc_cli.core.stage import KINDS
-    from sweeploc_cli.core.workspace import Workspace
-    from sweeploc_cli.query import Query, open_context
 
     for kind in force:
         if kind not in KINDS:
             raise InputError(f"--force {kind}: unknown stage kind; choose from {', '.join(KINDS)}")
     registry = stage_registry()
     resolve_selection(registry, dict(choices), group_settings(settings))  # fail fast
-    query = Query(
-        site, video, compass, compass_offset_s, Prior(*prior) if prior else None, hfov_deg
-    )
     if build:
         build_if_needed(site, choices, registry)
-    ctx = open_context(query)
-    selection = resolve_selection(
-        registry, dict(choices), group_settings(settings), build=ctx.build
-    )
-    check_stage_inputs(ctx, selection, registry)
+    loaded = open_site_or_fail(site, registry)
     _check_plot_path(plot)
-    workspace = Workspace(work or Path(video).with_suffix(".sweeploc"))
-    ensure_writable_dir(workspace.root)
-    _check_workspace(workspace, query)
-    run = {"query": query.as_dict(), "selection": vars(selection)}
-    _run_and_report(
-        ctx, selection, workspace, registry, KINDS, set(force), (), as_json, plot, save_run=run
-    )
+    work = work or Path(video).with_suffix(".sweeploc")
+    with localizing_bar(len(KINDS)) as tell:
+        location = loaded.locate(
+            video,
+            compass,
+            stages=dict(choices),
+            settings=group_settings(settings),
+            work=work,
+            compass_offset_s=compass_offset_s,
+            prior=prior,
+            hfov_deg=hfov_deg,
+            force=set(force),
+            progress=tell,
+        )
+    report_location(loaded, location, as_json, plot)
 
 
 def build_if_needed(site: Path, choices, registry) -> None:
     """`locate --build`: what `build-site` would do for the detector the query will use."""
     from sweeploc_cli.core.selection import default_stage
     from sweeploc_cli.sitebuild.detectors import DEFAULT_SURVEY_PER_LANDMARK
-    from sweeploc_cli.sitebuild.tables import build_site, build_vision, find_site_build
+    from sweeploc_cli.sitebuild.run import build_everything
 
     loaded = load_site_or_fail(site)
     # Without a build, the default is the most preferred detector: the one to build.
     name = dict(choices).get("detect") or default_stage(registry, "detect")
     family = registry.get("detect", name).family
     with progress_bar() as bar:
-        report = _step_reporter(bar)
-        folder, _ = find_site_build(loaded)  # a current build is kept, whatever its --sweeps
-        if folder is None:
-            folder, _ = build_site(loaded, progress=report)
-        if family:
-            total = DEFAULT_SURVEY_PER_LANDMARK * len(loaded.landmarks)
-            build_vision(
-                loaded, folder, [family], DEFAULT_SURVEY_PER_LANDMARK,
-                progress=_RichBuildProgress(bar),
-                survey_progress=_survey_reporter(bar, total),
-            )  # fmt: skip
+        build_everything(
+            loaded,
+            detectors=[family] if family else [],
+            keep_current=True,  # a current build is kept, whatever its --sweeps
+            progress=rich_build_reporter(bar, DEFAULT_SURVEY_PER_LANDMARK * len(loaded.landmarks)),
+        )
 
 
 def _check_plot_path(plot: Path | None) -> None:
@@ -333,73 +334,44 @@ def _check_plot_path(plot: Path | None) -> None:
     ensure_writable_dir(plot.parent)
 
 
-def _check_workspace(workspace, query) -> None:
-    """A run folder belongs to one query; refuse to mix another's artifacts into it."""
-    from sweeploc_cli.query import Query
+@contextmanager
+def localizing_bar(stages: int):
+    """tell(kind, status) for the pipeline, drawn as one progress bar over the stages.
 
-    if not workspace.run_json.exists():
-        return
+    The bar appears with the first stage, so a query refused while it is being opened gives
+    its one error line and no empty bar.
+    """
+    bar = progress_bar()
+    task = None
+
+    def tell(kind: str, status: str) -> None:
+        nonlocal task
+        if task is None:
+            bar.start()
+            task = bar.add_task("localizing", total=stages)
+        bar.update(task, description=f"{kind}: {status}")
+        if status != "running":
+            bar.advance(task)
+
     try:
-        previous = Query.from_dict(workspace.read_run()["query"])
-    except (KeyError, TypeError, ValueError, AttributeError) as exc:
-        raise InputError(
-            f"{workspace.run_json} is damaged ({type(exc).__name__}: {exc}); delete the run "
-            "folder or choose another --work"
-        ) from None
-    if previous.video and query.video and Path(previous.video) != Path(query.video).resolve():
-        raise InputError(
-            f"run folder {workspace.root} belongs to {previous.video}; choose another --work"
-        )
+        yield tell
+    finally:
+        if task is not None:
+            bar.stop()
 
 
-def _run_and_report(
-    ctx,
-    selection,
-    workspace,
-    registry,
-    kinds,
-    force,
-    require_cached,
-    as_json,
-    plot,
-    upstream=None,
-    save_run=None,
-) -> None:
-    """Run the stages, save run.json only once they succeeded, and report the location."""
-    from sweeploc_cli.core.files import write_json_atomic
-    from sweeploc_cli.core.pipeline import run_pipeline
-
-    with progress_bar() as bar:
-        task = bar.add_task("localizing", total=len(kinds))
-
-        def tell(kind, status):
-            bar.update(task, description=f"{kind}: {status}")
-            if status != "running":
-                bar.advance(task)
-
-        result = run_pipeline(
-            ctx, selection, workspace, registry, kinds, force, require_cached, upstream, tell
-        )
-    if save_run is not None:
-        workspace.write_run(save_run)
-    location = dict(result.artifacts["locate"].data)
-    location["timings_s"] = result.timings()
-    location["stages"] = {
-        k: {"impl": r.impl, "key": r.key[:8], "cached": r.cached} for k, r in result.records.items()
-    }
-    if workspace is not None:
-        write_json_atomic(workspace.location_json, location)
+def report_location(site, location, as_json: bool, plot: Path | None) -> None:
+    """Print the location (or its JSON), write the plot, and exit 1 when not localized."""
     if plot is not None:
-        from sweeploc_cli.plot import plot_location
-
-        plot_location(ctx, result.artifacts, location, plot)
+        site.plot(location, plot)
+    loc = location.as_dict()
     if as_json:
-        emit_json(location)
+        emit_json(loc)
     else:
-        _print_location(ctx, location)
-    if not location.get("success"):
+        _print_location(site.model, loc)
+    if not location.success:
         stderr.print(
-            f"[bold red]Error:[/] not localized: {location.get('reason')}",
+            f"[bold red]Error:[/] not localized: {location.reason}",
             highlight=False,
             soft_wrap=True,
         )
@@ -428,9 +400,9 @@ def landmarks_table(site, loc: dict, in_view: set[str] | None = None) -> Table:
     return table
 
 
-def _print_location(ctx, loc: dict) -> None:
+def _print_location(site, loc: dict) -> None:
     if loc.get("landmarks"):
-        stdout.print(landmarks_table(ctx.site, loc))
+        stdout.print(landmarks_table(site, loc))
     if loc.get("success"):
         x, y = loc["xy_m"]
         extra = ""
@@ -456,11 +428,10 @@ def _print_location(ctx, loc: dict) -> None:
 @output_options
 def run_stage_cmd(kind, run, choices, settings, only, as_json, plot) -> None:
     """Rerun stage KIND of the run folder RUN on its existing upstream artifacts."""
-    from sweeploc_cli.core.registry import stage_registry
-    from sweeploc_cli.core.selection import Selection, resolve_selection
+    from sweeploc_cli.core.selection import Selection
     from sweeploc_cli.core.stage import KINDS
     from sweeploc_cli.core.workspace import Workspace
-    from sweeploc_cli.query import Query, open_context
+    from sweeploc_cli.query import Query
 
     workspace = Workspace(run)
     saved = workspace.read_run()
@@ -472,17 +443,15 @@ def run_stage_cmd(kind, run, choices, settings, only, as_json, plot) -> None:
             f"{workspace.run_json} is damaged ({type(exc).__name__}: {exc}); run `sweeploc "
             "locate` again"
         ) from None
-    registry = stage_registry()
-    selection = resolve_selection(registry, dict(choices), group_settings(settings), base)
+    site = open_site_or_fail(query.site)
+    selection = site.selection(dict(choices), group_settings(settings), base=base)
     start = KINDS.index(kind)
     kinds = KINDS if not only else KINDS[: start + 1]
-    ctx = open_context(query)
+    ctx = site.context_for(query)
     _check_plot_path(plot)
     if only and kind != "locate":
-        from sweeploc_cli.core.pipeline import run_pipeline
-
-        result = run_pipeline(
-            ctx, selection, workspace, registry, kinds, {kind}, set(KINDS[:start])
+        result = site.run_stages(
+            ctx, selection, workspace, kinds=kinds, force={kind}, require_cached=KINDS[:start]
         )
         record = result.records[kind]
         summary = {
@@ -496,20 +465,20 @@ def run_stage_cmd(kind, run, choices, settings, only, as_json, plot) -> None:
         else:
             stdout.print(f"reran {kind}={record.impl} ({record.elapsed_s:.3f} s) in {run}")
         return
+    with localizing_bar(len(kinds)) as tell:
+        location = site.run(
+            ctx,
+            selection,
+            workspace,
+            kinds=kinds,
+            force={kind},
+            require_cached=KINDS[:start],
+            progress=tell,
+        )
     # The new choice becomes the run's own once it has run: a failed rerun leaves run.json as is.
-    save_run = None if only else {"query": saved["query"], "selection": vars(selection)}
-    _run_and_report(
-        ctx,
-        selection,
-        workspace,
-        registry,
-        kinds,
-        {kind},
-        set(KINDS[:start]),
-        as_json,
-        plot,
-        save_run=save_run,
-    )
+    if not only:
+        workspace.write_run({"query": saved["query"], "selection": vars(selection)})
+    report_location(site, location, as_json, plot)
 
 
 # -- triangulate -----------------------------------------------------------------------------
@@ -523,32 +492,17 @@ def run_stage_cmd(kind, run, choices, settings, only, as_json, plot) -> None:
 @output_options
 def triangulate_cmd(observations, site, choices, settings, prior, as_json, plot) -> None:
     """Run filter and locate alone on landmark observations from your own recogniser."""
-    from sweeploc_cli.core.context import Prior, StageContext
-    from sweeploc_cli.core.registry import stage_registry
-    from sweeploc_cli.core.selection import resolve_selection
     from sweeploc_cli.models.observations import read_observations
-    from sweeploc_cli.query import check_prior
-    from sweeploc_cli.sitebuild.tables import load_site_build
 
-    loaded = load_site_or_fail(site)
-    build = load_site_build(loaded)
-    identify = read_observations(observations, build.landmark_ids)
-    registry = stage_registry()
-    kinds = ("filter", "locate")
-    selection = resolve_selection(registry, dict(choices), group_settings(settings), kinds=kinds)
-    ctx = StageContext(site=loaded, build=build, prior=Prior(*prior) if prior else None)
-    if ctx.prior is not None:
-        check_prior(loaded, ctx.prior)
+    loaded = open_site_or_fail(site)
+    identify = read_observations(observations, loaded.landmark_ids)
+    selection_check = {"stages": dict(choices), "settings": group_settings(settings)}
+    loaded.selection(**selection_check, kinds=("filter", "locate"))  # fail fast
+    if prior is not None:
+        from sweeploc_cli.core.context import Prior
+        from sweeploc_cli.query import check_prior
+
+        check_prior(loaded.model, Prior(*prior))
     _check_plot_path(plot)
-    _run_and_report(
-        ctx,
-        selection,
-        None,
-        registry,
-        kinds,
-        set(),
-        (),
-        as_json,
-        plot,
-        upstream={"identify": identify},
-    )
+    location = loaded.triangulate(identify, **selection_check, prior=prior)
+    report_location(loaded, location, as_json, plot)

@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Iterator
-from dataclasses import dataclass
+from collections.abc import Callable, Hashable, Iterable, Iterator
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 
@@ -27,6 +27,26 @@ class Prior:
     radius_m: float
 
 
+T = TypeVar("T")
+
+
+class Resources:
+    """Heavy objects a site's stages load from its build (detectors), kept while the site is
+    open, so a warm site answers many queries without reloading them. Keys name the content
+    (e.g. the detector's build key), so a rebuilt product is loaded afresh."""
+
+    def __init__(self) -> None:
+        self._items: dict[Hashable, Any] = {}
+
+    def get(self, key: Hashable, load: Callable[[], T]) -> T:
+        if key not in self._items:
+            self._items[key] = load()
+        return self._items[key]
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+
 @dataclass
 class StageContext:
     """Everything a stage may read. Fields a query does not have are None.
@@ -35,7 +55,7 @@ class StageContext:
     video: a `VideoSource` (frame times, sequential frames); compass: a `CompassTrack`;
     camera: the query camera's `Intrinsics` (the site's default scaled to the video size);
     prior: an optional `Prior`; video_path: the query video, for stages that read files
-    beside it (only the oracle does).
+    beside it (only the oracle does); resources: what the site's stages loaded once.
     """
 
     site: Site
@@ -45,6 +65,7 @@ class StageContext:
     camera: Intrinsics | None = None
     prior: Prior | None = None
     video_path: Path | None = None
+    resources: Resources = field(default_factory=Resources)
 
     def frames(
         self, indices: Iterable[int] | None = None

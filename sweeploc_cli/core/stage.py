@@ -83,5 +83,9 @@ class Stage:
         """
         return {}
 
+    def prepare(self, ctx: StageContext) -> None:
+        """Build what the stage shares across queries (e.g. an image database) once, before a
+        batch such as `eval` starts its workers. `ctx` has the site and its build only."""
+
     def run(self, ctx: StageContext, upstream: dict[str, Artifact]) -> Artifact:
         raise NotImplementedError

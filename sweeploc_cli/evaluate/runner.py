@@ -15,7 +15,9 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
+from typing import TYPE_CHECKING
 
+from sweeploc_cli.core.context import StageContext
 from sweeploc_cli.core.files import write_json_atomic
 from sweeploc_cli.core.selection import Selection
 from sweeploc_cli.errors import SweepLocError
@@ -25,6 +27,9 @@ from sweeploc_cli.evaluate.metrics import (
     keyframe_precision_recall,
     position_error_m,
 )
+
+if TYPE_CHECKING:
+    from sweeploc_cli.api import Location, Site
 
 log = logging.getLogger(__name__)
 
@@ -95,12 +100,24 @@ def _tell(progress, query_id: str, rows: dict) -> None:
         progress(query_id, rows)
 
 
+_OPEN_SITES: dict[Path, Site] = {}  # per worker process: each site is loaded once
+
+
+def open_site_once(path: Path) -> Site:
+    """The worker's open Site for `path`: loaded (with its detectors) for the first query only."""
+    from sweeploc_cli.api import open_site
+
+    key = Path(path).resolve()
+    if key not in _OPEN_SITES:
+        _OPEN_SITES[key] = open_site(key)
+    return _OPEN_SITES[key]
+
+
 def evaluate_query(plan: EvalPlan, query: DatasetQuery) -> dict:
     """{variant: row} for one query; a problem becomes the rows' `error`, never an exception."""
-    from sweeploc_cli.query import Query, open_context
-
     try:
-        ctx = open_context(Query(plan.site, query.video, query.compass))
+        site = open_site_once(plan.site)
+        ctx = site.open_query(query.video, query.compass)
     except SweepLocError as exc:
         return _all_failed(plan, query, str(exc))
     except Exception as exc:  # a broken file that a reader did not foresee: report, go on
@@ -110,7 +127,7 @@ def evaluate_query(plan: EvalPlan, query: DatasetQuery) -> dict:
     if query.truth.image_width_px and ctx.video is not None:
         scale = ctx.video.info.width / query.truth.image_width_px
     rows = {
-        name: _run_variant(plan, ctx, query, name, sel, scale)
+        name: _run_variant(plan, site, ctx, query, name, sel, scale)
         for name, sel in plan.selections.items()
     }
     write_json_atomic(plan.rows_path(query.id), {"query": query.id, "variants": rows})
@@ -127,28 +144,33 @@ def failed_row(query_id: str, variant: str, reason: str) -> dict:
     return {"query": query_id, "variant": variant, "error": reason}
 
 
-def _run_variant(plan: EvalPlan, ctx, query: DatasetQuery, name: str, selection, scale) -> dict:
-    from sweeploc_cli.core.pipeline import check_stage_inputs, run_pipeline
-    from sweeploc_cli.core.registry import stage_registry
+def _run_variant(
+    plan: EvalPlan,
+    site: Site,
+    ctx: StageContext,
+    query: DatasetQuery,
+    name: str,
+    selection: Selection,
+    scale: float,
+) -> dict:
     from sweeploc_cli.core.workspace import Workspace
 
-    registry = stage_registry()
     workspace = Workspace(plan.runs_dir() / query.id)
     try:
-        check_stage_inputs(ctx, selection, registry)
-        result = run_pipeline(ctx, selection, workspace, registry)
-        row = query_row(query, name, result, scale)  # a malformed truth fails here
+        site.check_inputs(ctx, selection)
+        location = site.run(ctx, selection, workspace)
+        row = query_row(query, name, location, scale)  # a malformed truth fails here
     except SweepLocError as exc:
         return failed_row(query.id, name, str(exc))
     except Exception as exc:  # one variant's crash must not stop the others
         log.warning("query %s, variant %s: %s", query.id, name, traceback.format_exc())
         return failed_row(query.id, name, f"internal error: {type(exc).__name__}: {exc}")
     if plan.plot_queries:
-        _plot_query(plan, ctx, query, name, result)
+        _plot_query(plan, site, query, name, location)
     return row
 
 
-def query_row(query: DatasetQuery, variant: str, result, scale: float = 1.0) -> dict:
+def query_row(query: DatasetQuery, variant: str, result: Location, scale: float = 1.0) -> dict:
     """The per-query metrics of one variant's run (what metrics.summarise adds up)."""
     truth = query.truth
     location = result.artifacts["locate"].data
@@ -172,18 +194,15 @@ def query_row(query: DatasetQuery, variant: str, result, scale: float = 1.0) -> 
         "keyframe_recall": recall,
         "landmarks_used": len(used) if success else 0,
         "found_sequence": found,
-        "stage_s": {kind: round(r.elapsed_s, 4) for kind, r in result.records.items()},
-        "stages": {kind: r.impl for kind, r in result.records.items()},
+        "stage_s": {kind: t for kind, t in result.timings_s.items() if kind != "total"},
+        "stages": {kind: s["impl"] for kind, s in result.stages.items()},
     }
 
 
-def _plot_query(plan: EvalPlan, ctx, query: DatasetQuery, name: str, result) -> None:
-    from sweeploc_cli.plot import plot_location
-
-    location = dict(result.artifacts["locate"].data)
+def _plot_query(plan: EvalPlan, site: Site, query: DatasetQuery, name: str, result: Location):
     path = plan.report_dir / "plots" / f"{query.id}-{name}.png"
     path.parent.mkdir(parents=True, exist_ok=True)
     try:
-        plot_location(ctx, result.artifacts, location, path)
+        site.plot(result, path)
     except SweepLocError as exc:  # a plot is a by-product: never fail the evaluation for it
         log.warning("query %s, variant %s: no plot (%s)", query.id, name, exc)

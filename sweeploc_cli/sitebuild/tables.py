@@ -261,48 +261,6 @@ def _keep_vision_products(old: Path, new: Path) -> None:
             os.replace(item, new / item.name)
 
 
-def build_vision(
-    site: Site,
-    folder: Path,
-    detectors: list[str],
-    survey_per_landmark: int,
-    seed: int = DEFAULT_SEED,
-    force: bool = False,
-    progress=None,
-    survey_progress=None,
-) -> list[dict]:
-    """Render the survey if the site has none, then train or index each detector (cached).
-
-    progress: a vision.detector.BuildProgress; survey_progress(k) advances the photo count.
-    Returns one summary per detector.
-    """
-    from sweeploc_cli.sitebuild.detectors import build_detector, ensure_survey
-    from sweeploc_cli.vision.survey_data import SurveyData
-
-    if not detectors:
-        return []
-    site_hash = site_content_hash(site)
-    survey_folder, rendered = ensure_survey(
-        site, site_hash, folder, survey_per_landmark, seed, survey_progress
-    )
-    survey = SurveyData.load(survey_folder, [lm.id for lm in site.landmarks])
-    summaries = []
-    for name in detectors:
-        info, reused = build_detector(site, site_hash, name, survey, folder, seed, force, progress)
-        summaries.append(
-            {
-                "detector": name,
-                "folder": str(info.folder),
-                "reused": reused,
-                "elapsed_s": info.manifest.get("elapsed_s"),
-                "survey": str(survey_folder),
-                "survey_rendered": rendered,
-                "metrics": info.manifest.get("metrics", {}),
-            }
-        )
-    return summaries
-
-
 def _writable_folder(folders: list[Path]) -> Path:
     for folder in folders:
         try:

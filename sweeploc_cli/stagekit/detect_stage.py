@@ -2,9 +2,9 @@
 
 Subclasses name the detector `family`; the rest is shared: the start-frame schedule
 (vision/schedule.py), the confidence threshold delta (paper 7.3) on 1 - background
-probability, loading the detector once per process (track=framewise and identify reuse
-it through `detector_for`), and a landmark database reduced to a random share of the site's
-landmarks (`landmark_ratio`, paper Fig. 20).
+probability, loading the detector once per open site (`ctx.resources`; track=framewise and
+identify reuse it through `detector_for`), and a landmark database reduced to a random share
+of the site's landmarks (`landmark_ratio`, paper Fig. 20).
 """
 
 from __future__ import annotations
@@ -19,8 +19,6 @@ from sweeploc_cli.core.stage import Artifact, Stage
 from sweeploc_cli.errors import InputError
 from sweeploc_cli.vision.detector import LandmarkDetector
 from sweeploc_cli.vision.schedule import StartFrameSchedule
-
-_LOADED: dict[tuple, object] = {}  # (family, folder or weights, options) -> LandmarkDetector
 
 
 class DetectorStage(Stage):
@@ -97,12 +95,13 @@ class DetectorStage(Stage):
         folder = None if info is None else info.folder
         # keyed by the build key too: a detector retrained into the same folder is reloaded
         where = str(weights) if weights else f"{folder}@{info.key}"
-        cache_key = (self.family, where, repr(sorted(self.options().items())))
-        if cache_key not in _LOADED:
-            _LOADED[cache_key] = module.load(
+        cache_key = ("detector", self.family, where, repr(sorted(self.options().items())))
+        return ctx.resources.get(
+            cache_key,
+            lambda: module.load(
                 folder or Path(weights).parent, list(ctx.build.landmark_ids), self.options()
-            )
-        return _LOADED[cache_key]
+            ),
+        )
 
     def start_frames(self, ctx) -> list[int]:
         count = ctx.video.info.frame_count

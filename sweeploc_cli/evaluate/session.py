@@ -1,0 +1,163 @@
+"""One evaluation from start to report: data set, variants, the run over all queries, report.json.
+
+What `sweeploc eval` and `api.evaluate` share; the command adds only the progress bar, the
+table and the exit code.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from sweeploc_cli.core.files import ensure_writable_dir
+from sweeploc_cli.core.registry import StageRegistry, stage_registry
+from sweeploc_cli.core.selection import Selection, resolve_selection
+from sweeploc_cli.errors import InputError
+from sweeploc_cli.evaluate.dataset_reader import load_dataset
+from sweeploc_cli.evaluate.report import build_report, plot_error_cdf, write_report
+from sweeploc_cli.evaluate.runner import EvalPlan, evaluate
+from sweeploc_cli.evaluate.variants import DEFAULT_VARIANT, PAPER_VARIANTS, Variant, parse_variant
+from sweeploc_cli.models.site import load_site
+from sweeploc_cli.models.site_build import SiteBuild
+from sweeploc_cli.sitebuild.tables import load_site_build
+
+log = logging.getLogger(__name__)
+PLOTS = ("none", "cdf", "all")
+
+
+def run_evaluation(
+    dataset: Path,
+    site: Path,
+    *,
+    variant_specs: list[str],
+    paper: bool = False,
+    choices: dict[str, str] | None = None,
+    settings: dict[str, dict[str, Any]] | None = None,
+    jobs: int = 1,
+    report_dir: Path | None = None,
+    plots: str = "cdf",
+    limit: int | None = None,
+    progress: Callable[[str, dict], None] | None = None,
+    started: Callable[[EvalPlan, int], None] | None = None,
+    command: list[str] | None = None,
+) -> dict[str, Any]:
+    """report.json's dict; the report, its plots and the run folders go to `report_dir`.
+
+    progress(query_id, rows) after each query; started(plan, queries) once the variants are
+    resolved and the pool is about to start. A KeyboardInterrupt leaves the finished queries
+    in place: the same call resumes.
+    """
+    if plots not in PLOTS:
+        raise InputError(f"plots must be one of {', '.join(PLOTS)}, not {plots!r}")
+    registry = stage_registry()
+    loaded = load_site(site)
+    build = load_site_build(loaded)
+    data = load_dataset(dataset, loaded, limit)
+    if data.site_name and data.site_name != loaded.name:
+        log.warning(
+            "data set %s was made for site %s, not %s", data.name, data.site_name, loaded.name
+        )
+    variants, selections, skipped = resolve_variants(
+        registry, build, variant_specs, paper, dict(choices or {}), dict(settings or {})
+    )
+    prepare_stages(registry, loaded, build, selections, skipped, variants)
+    if not selections:
+        reasons = "; ".join(entry["reason"] for entry in skipped)
+        raise InputError("no variant to evaluate" + (f" ({reasons})" if reasons else ""))
+    variants = _resolved(variants, selections)
+    folder = ensure_writable_dir(report_dir or Path.cwd() / f"eval-{data.name}")
+    plan = EvalPlan(
+        site=Path(site),
+        selections=selections,
+        report_dir=folder,
+        plot_queries=plots == "all",
+        threads_per_job=max(1, (os.cpu_count() or 1) // jobs),
+    )
+    if started is not None:
+        started(plan, len(data.usable))
+    began = time.perf_counter()
+    results = evaluate(plan, data.usable, jobs, progress)
+    report = build_report(
+        data,
+        loaded,
+        variants,
+        results,
+        skipped,
+        list(sys.argv if command is None else command),
+        time.perf_counter() - began,
+    )
+    write_report(folder, report)
+    if plots != "none" and any(v["localized"] for v in report["variants"].values()):
+        plot_error_cdf(report, folder / "error_cdf.png")
+    return report
+
+
+def resolve_variants(
+    registry: StageRegistry,
+    build: SiteBuild,
+    specs: list[str],
+    paper: bool,
+    base_choices: dict[str, str],
+    base_settings: dict[str, dict[str, Any]],
+) -> tuple[list[Variant], dict[str, Selection], list[dict[str, str]]]:
+    """The variants to run and their resolved selections; bad ones are skipped with a reason."""
+    variants: list[Variant] = []
+    skipped: list[dict[str, str]] = []
+    for spec in specs:
+        try:
+            variants.append(parse_variant(spec))
+        except InputError as exc:
+            skipped.append({"spec": spec, "reason": str(exc)})
+    if paper:
+        variants += [v for v in PAPER_VARIANTS if v.name not in {w.name for w in variants}]
+    if not variants and not skipped:
+        variants = [DEFAULT_VARIANT]
+    selections: dict[str, Selection] = {}
+    names: set[str] = set()
+    for variant in variants:
+        if variant.name in names:
+            skipped.append(
+                {"spec": variant.spec(), "reason": f"variant {variant.name} is named twice"}
+            )
+            continue
+        names.add(variant.name)
+        merged = {k: dict(v) for k, v in base_settings.items()}
+        for kind, conf in variant.settings.items():
+            merged.setdefault(kind, {}).update(conf)
+        try:
+            selections[variant.name] = resolve_selection(
+                registry, {**base_choices, **variant.choices}, merged, build=build
+            )
+        except InputError as exc:
+            skipped.append({"spec": variant.spec(), "reason": f"variant {variant.name}: {exc}"})
+    return variants, selections, skipped
+
+
+def prepare_stages(registry, site, build, selections, skipped, variants) -> None:
+    """Let stages build what they share (the baselines' image databases) once, before the pool;
+    a variant whose stage cannot is skipped with the reason."""
+    from sweeploc_cli.core.context import StageContext
+
+    ctx = StageContext(site=site, build=build)
+    for name, selection in list(selections.items()):
+        for kind in selection.names:
+            try:
+                selection.stage(registry, kind).prepare(ctx)
+            except InputError as exc:
+                spec = next(v.spec() for v in variants if v.name == name)
+                skipped.append({"spec": spec, "reason": f"variant {name}: {exc}"})
+                selections.pop(name)
+                break
+
+
+def _resolved(variants: list[Variant], selections: dict[str, Selection]) -> list[Variant]:
+    kept: dict[str, Variant] = {}
+    for variant in variants:  # the first of a repeated name is the one that was resolved
+        if variant.name in selections:
+            kept.setdefault(variant.name, variant)
+    return list(kept.values())

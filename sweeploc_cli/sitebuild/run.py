@@ -1,0 +1,119 @@
+"""build-site as one call: the tables, then the survey and the detectors, each cached.
+
+What `sweeploc build-site`, `locate --build`, `demo` and `api.build_site` share.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from sweeploc_cli.models.site import Site
+from sweeploc_cli.sitebuild.detectors import (
+    DEFAULT_SURVEY_PER_LANDMARK,
+    build_detector,
+    ensure_survey,
+)
+from sweeploc_cli.sitebuild.tables import (
+    DEFAULT_GRID_STEP_M,
+    DEFAULT_SEED,
+    DEFAULT_SWEEPS,
+    build_site,
+    find_site_build,
+    site_content_hash,
+)
+
+
+@dataclass
+class BuildReporter:
+    """Where a build reports its progress; every part is optional.
+
+    tables(step, done, total) for the visibility grid and the simulated sweeps; survey(k) as
+    k more survey photos are rendered; detectors: a vision.detector.BuildProgress.
+    """
+
+    tables: Callable[[str, int, int], None] | None = None
+    survey: Callable[[int], None] | None = None
+    detectors: Any = None
+
+
+def build_everything(
+    site: Site,
+    *,
+    sweeps: int | None = None,
+    grid_step_m: float | None = None,
+    detectors: Iterable[str] | None = None,
+    survey_per_landmark: int | None = None,
+    seed: int = DEFAULT_SEED,
+    force: bool = False,
+    keep_current: bool = False,
+    progress: BuildReporter | None = None,
+) -> dict[str, Any]:
+    """Build the site's products; a summary (what `build-site --json` prints).
+
+    keep_current: a current build is kept whatever parameters it was made with (what
+    `locate --build` wants: a build, not a particular one).
+    """
+    from sweeploc_cli.vision.detector import FAMILIES
+
+    progress = progress or BuildReporter()
+    families = list(FAMILIES) if detectors is None else list(detectors)
+    sweeps = DEFAULT_SWEEPS if sweeps is None else sweeps
+    grid_step_m = DEFAULT_GRID_STEP_M if grid_step_m is None else grid_step_m
+    per_landmark = survey_per_landmark or DEFAULT_SURVEY_PER_LANDMARK
+    folder, reused = (find_site_build(site)[0], True) if keep_current else (None, False)
+    if folder is None:
+        folder, reused = build_site(site, None, sweeps, grid_step_m, seed, force, progress.tables)
+    summaries = build_vision(
+        site, folder, families, per_landmark, seed, force, progress.detectors, progress.survey
+    )
+    return {
+        "site": site.name,
+        "build": str(folder),
+        "reused": reused,
+        "sweeps": sweeps,
+        "detectors": summaries,
+    }
+
+
+def build_vision(
+    site: Site,
+    folder: Path,
+    detectors: list[str],
+    survey_per_landmark: int,
+    seed: int = DEFAULT_SEED,
+    force: bool = False,
+    progress=None,
+    survey_progress=None,
+) -> list[dict]:
+    """Render the survey if the site has none, then train or index each detector (cached).
+
+    progress: a vision.detector.BuildProgress; survey_progress(k) advances the photo count.
+    Returns one summary per detector.
+    """
+    from sweeploc_cli.vision.survey_data import SurveyData
+
+    if not detectors:
+        return []
+    site_hash = site_content_hash(site)
+    survey_folder, rendered = ensure_survey(
+        site, site_hash, folder, survey_per_landmark, seed, survey_progress
+    )
+    survey = SurveyData.load(survey_folder, [lm.id for lm in site.landmarks])
+    summaries = []
+    for name in detectors:
+        info, reused = build_detector(site, site_hash, name, survey, folder, seed, force, progress)
+        summaries.append(
+            {
+                "detector": name,
+                "folder": str(info.folder),
+                "reused": reused,
+                "elapsed_s": info.manifest.get("elapsed_s"),
+                "survey": str(survey_folder),
+                "survey_rendered": rendered,
+                "metrics": info.manifest.get("metrics", {}),
+            }
+        )
+    return summaries

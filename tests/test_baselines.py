@@ -7,7 +7,7 @@ import shutil
 
 import numpy as np
 import pytest
-from conftest import TINY_SITE
+from helpers import TINY_SITE
 from scipy.optimize import least_squares
 
 from sweeploc_cli.baselines import image_database as idb

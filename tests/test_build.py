@@ -5,7 +5,7 @@ import shutil
 
 import numpy as np
 import pytest
-from conftest import TINY_SITE, run_cli
+from helpers import TINY_SITE, run_cli
 
 from sweeploc_cli.errors import InputError
 from sweeploc_cli.models.site import load_site

@@ -36,7 +36,7 @@ TINY_PARAMS = {
 @pytest.fixture(scope="module")
 def tiny_build(tmp_path_factory):
     """A cnn detector trained for a few steps on a 12-photo survey of the tiny site."""
-    from conftest import TINY_SITE
+    from helpers import TINY_SITE
 
     from sweeploc_cli.models.site import load_site
     from sweeploc_cli.sim.survey import survey_site

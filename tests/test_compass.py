@@ -2,7 +2,7 @@ import math
 
 import numpy as np
 import pytest
-from conftest import TINY_SITE
+from helpers import TINY_SITE
 from scipy.spatial.transform import Rotation
 
 from sweeploc_cli.errors import InputError

@@ -2,7 +2,7 @@ import json
 
 import cv2
 import numpy as np
-from conftest import TINY_SITE, run_cli
+from helpers import TINY_SITE, run_cli
 
 
 def test_make_dataset_writes_queries_with_truth(tmp_path):

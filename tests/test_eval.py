@@ -4,7 +4,7 @@ import json
 import shutil
 
 import pytest
-from conftest import run_cli
+from helpers import run_cli
 
 from sweeploc_cli.errors import InputError
 from sweeploc_cli.evaluate.dataset_reader import load_dataset

@@ -1,12 +1,10 @@
 """track=kcf: streaming bidirectional KCF on synthetic clips, and the stage on a rendered one."""
 
 import math
-import shutil
 
 import cv2
 import numpy as np
 import pytest
-from conftest import TINY_SITE
 
 from sweeploc_cli.core.pipeline import run_pipeline
 from sweeploc_cli.core.registry import stage_registry
@@ -17,7 +15,6 @@ from sweeploc_cli.geometry.camera import Intrinsics
 from sweeploc_cli.models.site import load_site
 from sweeploc_cli.query import Query, open_context
 from sweeploc_cli.sim.clip import SimParams, simulate_clip
-from sweeploc_cli.sitebuild.tables import build_site
 from sweeploc_cli.vision.kcf_tracking import (
     BidirectionalKcfTracker,
     KcfSettings,
@@ -197,11 +194,10 @@ def test_frames_must_arrive_in_order():
 
 
 @pytest.fixture(scope="module")
-def rendered(tmp_path_factory):
+def rendered(tmp_path_factory, built_tiny_site):
     root = tmp_path_factory.mktemp("kcf")
-    shutil.copytree(TINY_SITE, root / "tiny", ignore=shutil.ignore_patterns("build"))
+    (root / "tiny").symlink_to(built_tiny_site)
     site = load_site(root / "tiny")
-    build_site(site, sweeps=2000)
     params = SimParams(at=(3.0, 5.0), seed=5, size=(320, 240), duration_s=3.0, sweep_deg=300)
     simulate_clip(site, params, root / "clip")
     return root

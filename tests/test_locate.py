@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from conftest import TINY_SITE, write_site
+from helpers import TINY_SITE, write_site
 
 from sweeploc_cli.core.stage import Artifact
 from sweeploc_cli.errors import InputError

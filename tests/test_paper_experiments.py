@@ -8,7 +8,7 @@ import sys
 import cv2
 import numpy as np
 import pytest
-from conftest import REPO
+from helpers import REPO
 
 from sweeploc_cli.models.site import load_site
 from sweeploc_cli.sim.clip import SimParams

@@ -5,15 +5,14 @@ import math
 import shutil
 
 import cv2
-import numpy as np
 import pytest
-from conftest import TINY_SITE, run_cli
+from helpers import TINY_SITE, one_error_line, run_cli
+from stage_plugins import centroid
 
-from sweeploc_cli.core.hookspecs import hookimpl
 from sweeploc_cli.core.pipeline import run_pipeline
 from sweeploc_cli.core.registry import plugin_manager, stage_registry
 from sweeploc_cli.core.selection import resolve_selection
-from sweeploc_cli.core.stage import Artifact, Stage
+from sweeploc_cli.core.stage import Artifact
 from sweeploc_cli.core.workspace import Workspace
 from sweeploc_cli.errors import InputError
 from sweeploc_cli.models.site import load_site
@@ -26,11 +25,8 @@ ORACLE = ("--stage", "detect=oracle")
 
 
 @pytest.fixture(scope="module")
-def site_dir(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("site") / "tiny"
-    shutil.copytree(TINY_SITE, folder, ignore=shutil.ignore_patterns("build"))
-    build_site(load_site(folder), sweeps=2000)
-    return folder
+def site_dir(built_tiny_site):
+    return built_tiny_site
 
 
 @pytest.fixture(scope="module")
@@ -55,14 +51,6 @@ def locate(clip, site_dir, *extra, work=None):
         work,
         *extra,
     )
-
-
-def one_error_line(result) -> str:
-    assert "Traceback" not in result.stderr
-    lines = [ln for ln in result.stderr.splitlines() if ln.strip()]
-    errors = [ln for ln in lines if ln.startswith("Error:")]
-    assert len(errors) == 1, result.stderr
-    return errors[0]
 
 
 def test_stages_lists_every_builtin():
@@ -218,28 +206,9 @@ def test_run_folder_from_an_older_schema_is_refused(clip, site_dir, tmp_path):
     assert "older sweeploc" in one_error_line(result)
 
 
-class CentroidLocator(Stage):
-    kind, name, version = "locate", "test-centroid", 1
-    description = "mean position of the identified landmarks (a throwaway plugin)"
-    uses = ("site",)
-    default_conf = {"scale": 1.0}
-
-    def run(self, ctx, upstream):
-        ids = [o["landmark"] for o in upstream["filter"].data["observations"]]
-        xy = np.array([ctx.build.landmark_xy[ctx.build.index_of(i)] for i in ids])
-        centre = (xy.mean(axis=0) * self.conf["scale"]).tolist()
-        return Artifact({"success": True, "reason": None, "xy_m": centre, "landmarks": []})
-
-
-class ThrowawayPlugin:
-    @hookimpl
-    def sweeploc_register_stages(self, register):
-        register(CentroidLocator)
-
-
 def test_a_throwaway_plugin_registers_and_runs(clip, site_dir, tmp_path):
     pm = plugin_manager()
-    plugin = ThrowawayPlugin()
+    plugin = centroid
     pm.register(plugin, name="throwaway")
     try:
         registry = stage_registry()

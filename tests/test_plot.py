@@ -7,7 +7,7 @@ import types
 
 import cv2
 import pytest
-from conftest import TINY_SITE
+from helpers import TINY_SITE
 
 from sweeploc_cli.errors import InputError
 from sweeploc_cli.models.site import load_site

@@ -5,7 +5,7 @@ import json
 import cv2
 import numpy as np
 import pytest
-from conftest import TINY_SITE
+from helpers import TINY_SITE
 
 from sweeploc_cli.errors import InputError
 from sweeploc_cli.geometry.boxes import iou

@@ -3,7 +3,7 @@ import json
 import cv2
 import numpy as np
 import pytest
-from conftest import TINY_SITE, run_cli
+from helpers import TINY_SITE, run_cli
 
 from sweeploc_cli.models.logos import hex_to_bgr
 from sweeploc_cli.sim.clip import SimParams, simulate_clip

@@ -2,7 +2,7 @@ import copy
 import json
 
 import pytest
-from conftest import REPO, TINY_SITE, run_cli, write_site
+from helpers import REPO, TINY_SITE, run_cli, write_site
 
 from sweeploc_cli.errors import SiteError
 from sweeploc_cli.models.site import check_site, load_site

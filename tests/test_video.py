@@ -4,7 +4,7 @@ import json
 
 import numpy as np
 import pytest
-from conftest import TINY_SITE
+from helpers import TINY_SITE
 
 from sweeploc_cli.errors import InputError
 from sweeploc_cli.models.site import load_site

@@ -8,7 +8,7 @@ import types
 import cv2
 import numpy as np
 import pytest
-from conftest import TINY_SITE
+from helpers import TINY_SITE
 
 from sweeploc_cli.errors import InputError
 from sweeploc_cli.models.site import load_site
@@ -143,7 +143,7 @@ def test_a_huge_video_is_read_at_the_working_size(tmp_path):
 @pytest.mark.slow
 def test_locate_build_makes_the_survey_and_detector_then_localizes(site_copy, tmp_path):
     """`locate --build` on a never-built site: tables, survey, sift index, then a position."""
-    from conftest import run_cli
+    from helpers import run_cli
 
     from sweeploc_cli.sim.clip import SimParams, simulate_clip
 

@@ -3,7 +3,7 @@
 import cv2
 import numpy as np
 import pytest
-from conftest import TINY_SITE
+from helpers import TINY_SITE
 
 from sweeploc_cli.models.site import load_site
 from sweeploc_cli.stagekit.tracks import merge_fragments

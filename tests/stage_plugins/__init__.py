@@ -1,0 +1,1 @@
+"""Throwaway plugins the tests register, each as a third-party package's module would be."""

@@ -9,17 +9,19 @@ import json
 import os
 import shutil
 import tempfile
+from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 from sweeploc_cli.errors import InputError
 
 
-def dumps(obj) -> str:
+def dumps(obj: Any) -> str:
     return json.dumps(obj, indent=1, allow_nan=False, ensure_ascii=False)
 
 
-def write_json_atomic(path: Path, obj) -> None:
+def write_json_atomic(path: Path, obj: Any) -> None:
     """Write JSON to a temp file beside `path`, then rename over it."""
     path = Path(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
@@ -67,7 +69,7 @@ def ensure_writable_dir(path: Path) -> Path:
 
 
 @contextmanager
-def staged_output(final_dir: Path):
+def staged_output(final_dir: Path) -> Iterator[Path]:
     """Yield a hidden staging folder inside `final_dir`; on success move its files into place.
 
     Nothing half-written ever appears under its final name: on error the stage is removed.

@@ -6,6 +6,9 @@ A plugin module decorates functions with `sweeploc_cli.hookimpl` and is listed i
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
 import pluggy
 
 hookspec = pluggy.HookspecMarker("sweeploc")
@@ -13,10 +16,10 @@ hookimpl = pluggy.HookimplMarker("sweeploc")
 
 
 @hookspec
-def sweeploc_register_stages(register):
+def sweeploc_register_stages(register: Callable[[Any], None]) -> None:
     """Call `register(StageClass)` for each stage implementation the plugin provides."""
 
 
 @hookspec
-def sweeploc_register_compass_formats(register):
+def sweeploc_register_compass_formats(register: Callable[[Any], None]) -> None:
     """Call `register(CompassFormat)` for each compass-log format the plugin can read."""

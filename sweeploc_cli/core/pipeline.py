@@ -35,7 +35,7 @@ def input_digests(ctx: StageContext, stage: Stage) -> dict[str, str | None]:
         elif name == "compass":
             digests[name] = ctx.compass.digest() if ctx.compass else None
         elif name == "site":
-            digests[name] = ctx.build.digest()
+            digests[name] = ctx.build.digest() if ctx.build else None
         elif name == "prior":
             digests[name] = None if ctx.prior is None else json.dumps(vars(ctx.prior))
         elif name == "camera":
@@ -121,7 +121,7 @@ def run_pipeline(
         manifest = None
         if workspace is not None and kind not in force:
             manifest = workspace.read_manifest(kind, stage.name, key)
-        if manifest is not None:
+        if manifest is not None and workspace is not None:
             artifacts[kind] = workspace.load_artifact(kind, stage.name, key)
             records[kind] = StageRecord(kind, stage.name, key, manifest["elapsed_s"], True)
             _tell(progress, kind, "cached")

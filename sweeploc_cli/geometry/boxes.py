@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 
-def iou_matrix(a, b, margin: float = 0.0) -> np.ndarray:
+def iou_matrix(a: ArrayLike, b: ArrayLike, margin: float = 0.0) -> np.ndarray:
     """(len(a), len(b)) intersection over union of xywh boxes, each grown by margin first.
 
     Computed in float64; a pair with no area scores 0.
@@ -28,6 +29,6 @@ def iou_matrix(a, b, margin: float = 0.0) -> np.ndarray:
     return inter / np.maximum(union, 1e-9)
 
 
-def iou(a, b) -> float:
+def iou(a: ArrayLike, b: ArrayLike) -> float:
     """Intersection over union of two xywh boxes."""
     return float(iou_matrix(a, b)[0, 0])

@@ -67,7 +67,9 @@ def pixel_rays(K: Intrinsics, R: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> 
     return cam @ R.T
 
 
-def project(K: Intrinsics, R: np.ndarray, centre: np.ndarray, points: np.ndarray):
+def project(
+    K: Intrinsics, R: np.ndarray, centre: np.ndarray, points: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Pixel coordinates (N, 2) of world points (N, 3) and a mask of those in front."""
     cam = (np.asarray(points, float) - centre[None, :]) @ R
     depth = cam[:, 2]

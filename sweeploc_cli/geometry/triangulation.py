@@ -10,24 +10,25 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 # Two bearing lines closer than this to parallel do not define a usable intersection.
 MIN_CROSSING_ANGLE_DEG = 2.0
 
 
-def wrap_deg(angle_deg):
+def wrap_deg(angle_deg: ArrayLike) -> np.ndarray:
     """Angles wrapped to [-180, 180)."""
     return (np.asarray(angle_deg, float) + 180.0) % 360.0 - 180.0
 
 
-def bearings_deg(xy, landmark_xy) -> np.ndarray:
+def bearings_deg(xy: ArrayLike, landmark_xy: ArrayLike) -> np.ndarray:
     """Bearings (deg clockwise from north) from points xy (..., 2) to landmarks (N, 2): (..., N)."""
     xy = np.asarray(xy, float)[..., None, :]
     d = np.asarray(landmark_xy, float) - xy
     return np.degrees(np.arctan2(d[..., 0], d[..., 1]))
 
 
-def bearing_gradient_rad(xy, landmark_xy) -> np.ndarray:
+def bearing_gradient_rad(xy: ArrayLike, landmark_xy: ArrayLike) -> np.ndarray:
     """(N, 2): d(bearing_n)/d(x, y) at xy in radians per metre.
 
     d/dx = -(z_y - y) / d^2 and d/dy = (z_x - x) / d^2.
@@ -42,7 +43,9 @@ def pair_indices(n: int) -> tuple[np.ndarray, np.ndarray]:
     return np.triu_indices(n, k=1)
 
 
-def line_coefficients(landmark_xy, bearing_deg) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def line_coefficients(
+    landmark_xy: ArrayLike, bearing_deg: ArrayLike
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A, B, C of the line A x + B y + C = 0 through each landmark along its bearing (eq. 21-22).
 
     [-B, A] = R(theta) n with n = (0, 1) north gives A = cos(theta), B = -sin(theta): the line's
@@ -57,8 +60,8 @@ def line_coefficients(landmark_xy, bearing_deg) -> tuple[np.ndarray, np.ndarray,
 
 
 def pairwise_intersections(
-    landmark_xy,
-    bearing_deg,
+    landmark_xy: ArrayLike,
+    bearing_deg: ArrayLike,
     pairs: tuple[np.ndarray, np.ndarray] | None = None,
     min_crossing_deg: float = MIN_CROSSING_ANGLE_DEG,
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -82,7 +85,9 @@ def pairwise_intersections(
     return xy, valid
 
 
-def pair_weights(landmark_xy, covisible, pairs=None) -> np.ndarray:
+def pair_weights(
+    landmark_xy: ArrayLike, covisible: ArrayLike, pairs: tuple[np.ndarray, np.ndarray] | None = None
+) -> np.ndarray:
     """Eq. 27: 1 / |z_i - z_j|^2 for co-visible pairs, else 0. covisible: (N, N) bool."""
     landmark_xy = np.asarray(landmark_xy, float)
     i, j = pair_indices(landmark_xy.shape[0]) if pairs is None else pairs
@@ -91,7 +96,9 @@ def pair_weights(landmark_xy, covisible, pairs=None) -> np.ndarray:
     return np.where(seen_together & (dist2 > 1e-12), 1.0 / np.maximum(dist2, 1e-12), 0.0)
 
 
-def weighted_centre(xy, valid, weights) -> tuple[np.ndarray, np.ndarray]:
+def weighted_centre(
+    xy: np.ndarray, valid: np.ndarray, weights: ArrayLike
+) -> tuple[np.ndarray, np.ndarray]:
     """Eq. 26 over the valid pairs: (x_hat (..., 2), effective weights (..., M)).
 
     Where no valid pair has a positive weight (no co-visible pair), every valid pair counts
@@ -108,10 +115,10 @@ def weighted_centre(xy, valid, weights) -> tuple[np.ndarray, np.ndarray]:
 
 
 def compass_error_objective(
-    errors_deg,
-    landmark_xy,
-    bearing_deg,
-    weights,
+    errors_deg: ArrayLike,
+    landmark_xy: ArrayLike,
+    bearing_deg: ArrayLike,
+    weights: ArrayLike,
     alpha: float,
     invalid_pair_cost_m2: float,
     outside_cost: Callable[[np.ndarray], np.ndarray] | None = None,
@@ -138,7 +145,7 @@ def compass_error_objective(
 
 
 def merge_repeated(
-    ids: Sequence[str], bearing_deg, weights
+    ids: Sequence[str], bearing_deg: ArrayLike, weights: ArrayLike
 ) -> tuple[list[str], np.ndarray, np.ndarray]:
     """Merge repeated sightings of one landmark: (unique ids, group of each input, bearings).
 
@@ -166,7 +173,7 @@ def merge_repeated(
 
 
 def crb_position_covariance(
-    xy, landmark_xy, sigma_deg: float, bias_prior_deg: float | None = None
+    xy: ArrayLike, landmark_xy: ArrayLike, sigma_deg: float, bias_prior_deg: float | None = None
 ) -> np.ndarray | None:
     """Cramer-Rao bound (2, 2, m^2) of the position from bearings to landmark_xy seen from xy.
 
@@ -189,7 +196,9 @@ def crb_position_covariance(
     return np.linalg.inv(fisher)[:2, :2]
 
 
-def crb_radius_m(xy, landmark_xy, sigma_deg: float, bias_prior_deg: float | None = None) -> float:
+def crb_radius_m(
+    xy: ArrayLike, landmark_xy: ArrayLike, sigma_deg: float, bias_prior_deg: float | None = None
+) -> float:
     """sqrt(trace) of the position CRB in metres; inf when the position is not determined."""
     cov = crb_position_covariance(xy, landmark_xy, sigma_deg, bias_prior_deg)
     return float("inf") if cov is None else float(np.sqrt(max(np.trace(cov), 0.0)))

@@ -6,8 +6,15 @@ ask thousands of line-of-sight questions at once (HMM transition estimation, vis
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import TYPE_CHECKING
+
 import numpy as np
 import shapely
+from numpy.typing import ArrayLike
+
+if TYPE_CHECKING:
+    from sweeploc_cli.models.site import Site
 
 DEFAULT_RANGE_M = 30.0
 DEFAULT_MAX_VIEW_ANGLE_DEG = 75.0
@@ -16,7 +23,7 @@ BOARD_STANDOFF_M = 0.05
 
 
 class SiteGeometry:
-    def __init__(self, site):
+    def __init__(self, site: Site):
         self.site = site
         self.accessible = site.accessible_area
         shapely.prepare(self.accessible)
@@ -30,13 +37,13 @@ class SiteGeometry:
         )
         self.board_points = self.landmark_xy + BOARD_STANDOFF_M * self.landmark_facing
 
-    def is_accessible(self, xy) -> np.ndarray | bool:
+    def is_accessible(self, xy: ArrayLike) -> np.ndarray | bool:
         """True where a person can stand (inside the boundary, outside every obstacle)."""
         xy = np.asarray(xy, float)
         inside = shapely.contains_xy(self.accessible, xy[..., 0], xy[..., 1])
         return bool(inside) if inside.ndim == 0 else inside
 
-    def line_of_sight(self, a, b) -> np.ndarray | bool:
+    def line_of_sight(self, a: ArrayLike, b: ArrayLike) -> np.ndarray | bool:
         """True where the straight segment a-b crosses no obstacle and stays inside the walls.
 
         a, b: (2,) or (N, 2) arrays (broadcast against each other).
@@ -54,7 +61,7 @@ class SiteGeometry:
 
     def visible_landmarks(
         self,
-        xy,
+        xy: ArrayLike,
         max_range_m: float = DEFAULT_RANGE_M,
         max_view_angle_deg: float = DEFAULT_MAX_VIEW_ANGLE_DEG,
     ) -> np.ndarray:
@@ -79,11 +86,11 @@ class SiteGeometry:
 
     def visibility_matrix(
         self,
-        points,
+        points: ArrayLike,
         max_range_m: float = DEFAULT_RANGE_M,
         max_view_angle_deg: float = DEFAULT_MAX_VIEW_ANGLE_DEG,
         batch: int = 20000,
-        progress=None,
+        progress: Callable[[int], None] | None = None,
     ) -> np.ndarray:
         """(P, K) bool: landmark k is visible from point p (as `visible_landmarks`, for many).
 
@@ -110,14 +117,16 @@ class SiteGeometry:
                 progress(len(chunk))
         return result
 
-    def random_accessible_points(self, rng: np.random.Generator, n: int, margin_m: float = 0.5):
+    def random_accessible_points(
+        self, rng: np.random.Generator, n: int, margin_m: float = 0.5
+    ) -> np.ndarray:
         """n uniform random points in the accessible area, at least margin_m from any wall."""
         area = self.accessible.buffer(-margin_m) if margin_m > 0 else self.accessible
         if area.is_empty:
             area = self.accessible
         shapely.prepare(area)
         minx, miny, maxx, maxy = area.bounds
-        points = []
+        points: list[np.ndarray] = []
         while len(points) < n:
             batch = rng.uniform([minx, miny], [maxx, maxy], size=(max(64, 4 * n), 2))
             keep = shapely.contains_xy(area, batch[:, 0], batch[:, 1])

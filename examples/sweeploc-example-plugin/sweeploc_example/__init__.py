@@ -1,0 +1,1 @@
+"""An example SweepLoc plugin package: `locate=least-squares`."""

@@ -112,7 +112,7 @@ def load_site_or_fail(path):
 
 def open_site_or_fail(path, registry=None):
     """The api.Site of `path` (site pack and build loaded), or one clear line why not."""
-    from sweeploc_cli.api import Site
+    from sweeploc_cli.site_runtime import Site
     from sweeploc_cli.sitebuild.tables import load_site_build
 
     model = load_site_or_fail(path)

@@ -492,7 +492,7 @@ def run_stage_cmd(kind, run, choices, settings, only, as_json, plot) -> None:
 @output_options
 def triangulate_cmd(observations, site, choices, settings, prior, as_json, plot) -> None:
     """Run filter and locate alone on landmark observations from your own recogniser."""
-    from sweeploc_cli.models.observations import read_observations
+    from sweeploc_cli.stagekit.observations import read_observations
 
     loaded = open_site_or_fail(site)
     identify = read_observations(observations, loaded.landmark_ids)

@@ -29,7 +29,7 @@ from sweeploc_cli.evaluate.metrics import (
 )
 
 if TYPE_CHECKING:
-    from sweeploc_cli.api import Location, Site
+    from sweeploc_cli.site_runtime import Location, Site
 
 log = logging.getLogger(__name__)
 
@@ -105,7 +105,7 @@ _OPEN_SITES: dict[Path, Site] = {}  # per worker process: each site is loaded on
 
 def open_site_once(path: Path) -> Site:
     """The worker's open Site for `path`: loaded (with its detectors) for the first query only."""
-    from sweeploc_cli.api import open_site
+    from sweeploc_cli.site_runtime import open_site
 
     key = Path(path).resolve()
     if key not in _OPEN_SITES:

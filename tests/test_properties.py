@@ -20,7 +20,7 @@ box = st.tuples(finite, finite, st.floats(0.5, 500), st.floats(0.5, 500))
 def test_iou_is_symmetric_bounded_and_one_on_itself(a, b):
     ab, ba = iou_matrix(a, b), iou_matrix(b, a)
     np.testing.assert_allclose(ab, ba.T, atol=1e-12)
-    assert ((ab >= 0) & (ab <= 1 + 1e-12)).all()
+    assert ((ab >= 0) & (ab <= 1 + 1e-9)).all()  # float error at large coordinates
     np.testing.assert_allclose(np.diag(iou_matrix(a, a)), 1.0, atol=1e-9)
 
 

@@ -6,6 +6,12 @@ from pathlib import Path
 
 import pytest
 from helpers import TINY_SITE
+from hypothesis import settings
+
+# Property tests draw the same examples on every run (CI must not flake), with no deadline:
+# a shared 2-core machine can stall any single example.
+settings.register_profile("sweeploc", derandomize=True, deadline=None)
+settings.load_profile("sweeploc")
 
 
 @pytest.fixture

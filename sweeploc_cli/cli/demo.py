@@ -39,7 +39,8 @@ def demo_cmd(site: Path, seed: int | None, out: Path) -> None:
     """Build SITE if needed, render one sweep at a random spot, localize it, and plot it."""
     import numpy as np
 
-    from sweeploc_cli.cli.pipeline import build_if_needed, localizing_bar
+    from sweeploc_cli.cli.pipeline import localizing_bar
+    from sweeploc_cli.cli.sites import build_if_needed
     from sweeploc_cli.core.files import ensure_writable_dir
     from sweeploc_cli.core.registry import stage_registry
     from sweeploc_cli.sim.clip import SimParams, simulate_clip, sweep_clearance_m

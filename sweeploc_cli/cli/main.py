@@ -1,97 +1,21 @@
-"""The `sweeploc` command line. Commands parse arguments and call library functions; results go
-to stdout (or JSON with --json), logs and progress to stderr."""
+"""The `sweeploc` command line: the group, its global options, and `main`, which turns every
+expected failure into one line on stderr and an exit code. The commands live in one module per
+group (sites, simulation, pipeline, eval, demo); they parse arguments, call the library, and
+print results to stdout (or JSON with --json), logs and progress to stderr."""
 
 from __future__ import annotations
 
 import logging
 import sys
-from pathlib import Path
 
 import click
 from rich.logging import RichHandler
-from rich.table import Table
 
 from sweeploc_cli import __version__
-from sweeploc_cli.cli.common import (
-    AT,
-    SIZE,
-    emit_json,
-    load_site_or_fail,
-    progress_bar,
-    stderr,
-    stdout,
-)
+from sweeploc_cli.cli.common import stderr
 from sweeploc_cli.errors import SweepLocError
 
 log = logging.getLogger(__name__)
-
-
-def sim_options(func):
-    """The simulation flags shared by `simulate` and `make-dataset`."""
-    options = [
-        click.option("--start-deg", type=float, help="Heading at the start (default random)."),
-        click.option("--sweep-deg", type=float, help="Total turn, degrees (default 120-360)."),
-        click.option("--direction", type=click.Choice(["cw", "ccw"]), help="Default random."),
-        click.option("--duration-s", type=float, help="Clip length (default 6-8 s)."),
-        click.option("--fps", type=float, default=30.0, show_default=True),
-        click.option("--size", type=SIZE, help="Frame size WxH (default the site's camera)."),
-        click.option("--fov-deg", type=float, help="Horizontal field of view (default site's)."),
-        click.option(
-            "--compass-bias-deg",
-            type=float,
-            default=8.0,
-            show_default=True,
-            help="Std of the per-clip constant compass bias.",
-        ),
-        click.option(
-            "--compass-noise-deg",
-            type=float,
-            default=3.0,
-            show_default=True,
-            help="Std of the compass white noise.",
-        ),
-        click.option("--pedestrians", type=int, default=3, show_default=True),
-        click.option(
-            "--exposure-s",
-            type=float,
-            default=1 / 60,
-            show_default=True,
-            help="Exposure time; sets motion blur (0 disables it).",
-        ),
-        click.option(
-            "--arm-radius-m",
-            type=float,
-            default=0.3,
-            show_default=True,
-            help="How far in front of the turning axis the phone is held.",
-        ),
-    ]
-    for option in reversed(options):
-        func = option(func)
-    return func
-
-
-def _sim_params(kwargs, **extra):
-    from sweeploc_cli.sim.clip import SimParams
-
-    keys = (
-        "start_deg",
-        "sweep_deg",
-        "direction",
-        "duration_s",
-        "fps",
-        "size",
-        "fov_deg",
-        "compass_bias_deg",
-        "compass_noise_deg",
-        "pedestrians",
-        "exposure_s",
-        "arm_radius_m",
-    )
-    return SimParams(**{k: kwargs[k] for k in keys}, **extra)
-
-
-# -- commands --------------------------------------------------------------------------------
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -107,176 +31,6 @@ def cli(verbose: int) -> None:
         handlers=[RichHandler(console=stderr, show_path=False)],
         force=True,
     )
-
-
-@cli.command("validate-site")
-@click.argument("site", type=click.Path(path_type=Path))
-@click.option("--json", "as_json", is_flag=True, help="Print statistics and problems as JSON.")
-def validate_site(site: Path, as_json: bool) -> None:
-    """Check a site pack; print its statistics or every problem found (exit 1 if any)."""
-    from sweeploc_cli.models.site import check_site, site_json_path
-
-    loaded, problems = check_site(site)
-    stats = loaded.statistics() if loaded is not None else {}
-    if as_json:
-        emit_json({**stats, "landmarks": stats.get("landmarks"), "problems": problems})
-    elif problems:
-        click.echo(f"{site_json_path(site)}: {len(problems)} problem(s)")
-        for problem in problems:
-            click.echo(f"  {problem}")
-    else:
-        table = Table(title=f"site {stats['name']}", show_header=False)
-        for key, value in stats.items():
-            table.add_row(key, str(value))
-        stdout.print(table)
-        stdout.print("valid")
-    if problems:
-        sys.exit(1)
-
-
-@cli.command()
-@click.argument("site", type=click.Path(path_type=Path))
-@click.option(
-    "--out",
-    "out",
-    type=click.Path(path_type=Path),
-    required=True,
-    help="Folder for video.mp4, compass.csv and truth.json.",
-)
-@click.option("--at", type=AT, help="Standing position X,Y in metres (default random).")
-@click.option("--seed", type=int, default=0, show_default=True)
-@sim_options
-@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
-def simulate(site, out, at, seed, as_json, **kwargs) -> None:
-    """Render one sweep video with its compass log and ground truth."""
-    from sweeploc_cli.sim.clip import check_position, simulate_clip, sweep_clearance_m
-
-    loaded = load_site_or_fail(site)
-    params = _sim_params(kwargs, at=at, seed=seed)
-    params.validate()
-    if at is not None:  # before the progress bar starts, so a bad --at is a single line
-        check_position(loaded, at, sweep_clearance_m(params))
-    with progress_bar() as progress:
-        task = progress.add_task("rendering", total=None)
-        truth = simulate_clip(loaded, params, out, progress=lambda k: progress.advance(task, k))
-    summary = _clip_summary(loaded, truth, out)
-    if as_json:
-        emit_json(summary)
-    else:
-        _print_clip_summary(summary)
-
-
-def _clip_summary(site, truth, out: Path) -> dict:
-    names = {lm.id: lm.name for lm in site.landmarks}
-    seen = sorted({b["landmark"] for f in truth["frames"] for b in f["landmarks"]})
-    return {
-        "out": str(out),
-        "files": ["video.mp4", "compass.csv", "truth.json"],
-        "site": truth["site"]["name"],
-        "position_xy_m": truth["position_xy_m"],
-        "frames": truth["frame_count"],
-        "size_px": truth["camera"]["size_px"],
-        "fps": truth["fps"],
-        "duration_s": truth["duration_s"],
-        "sweep": {k: truth["sweep"][k] for k in ("start_deg", "sweep_deg", "direction")},
-        "compass_bias_deg": truth["compass"]["bias_deg"],
-        "compass_mean_error_deg": truth["compass"]["mean_error_deg"],
-        "pedestrians": len(truth["pedestrians"]),
-        "landmark_sequence": [
-            {**e, "name": names.get(e["landmark"], "")} for e in truth["landmark_sequence"]
-        ],
-        "landmarks_in_view": seen,
-    }
-
-
-def _print_clip_summary(s: dict) -> None:
-    sweep = s["sweep"]
-    stdout.print(
-        f"[bold]{s['site']}[/]: sweep at ({s['position_xy_m'][0]:.2f}, {s['position_xy_m'][1]:.2f})"
-        f" m, {s['frames']} frames {s['size_px'][0]}x{s['size_px'][1]} at {s['fps']:g} fps "
-        f"({s['duration_s']:.2f} s), turning {sweep['direction']} {sweep['sweep_deg']:.0f} deg "
-        f"from {sweep['start_deg'] % 360:.0f} deg"
-    )
-    stdout.print(
-        f"compass bias {s['compass_bias_deg']:+.1f} deg (mean error "
-        f"{s['compass_mean_error_deg']:+.1f} deg), {s['pedestrians']} pedestrians"
-    )
-    table = Table(title="landmarks crossing the image centre")
-    for col in ("#", "frame", "t (s)", "id", "name"):
-        table.add_column(col)
-    for i, e in enumerate(s["landmark_sequence"], 1):
-        table.add_row(str(i), str(e["frame"]), f"{e['t_s']:.2f}", e["landmark"], e["name"])
-    stdout.print(table)
-    stdout.print(
-        f"{len(s['landmarks_in_view'])} landmarks appear in some frame; "
-        f"wrote {', '.join(s['files'])} to {s['out']}"
-    )
-
-
-@cli.command("make-dataset")
-@click.argument("site", type=click.Path(path_type=Path))
-@click.option("--queries", type=click.IntRange(min=1), default=10, show_default=True)
-@click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--out", "out", type=click.Path(path_type=Path), required=True)
-@sim_options
-@click.option("--json", "as_json", is_flag=True, help="Print dataset.json's content.")
-def make_dataset_cmd(site, queries, seed, out, as_json, **kwargs) -> None:
-    """Simulate QUERIES sweeps spread over the site, listed in OUT/dataset.json."""
-    from sweeploc_cli.sim.dataset_writer import make_dataset
-
-    loaded = load_site_or_fail(site)
-    params = _sim_params(kwargs)
-    params.validate()
-    with progress_bar() as progress:
-        task = progress.add_task(f"{queries} queries", total=queries)
-        dataset = make_dataset(
-            loaded, out, queries, seed, params, progress=lambda k: progress.advance(task, k)
-        )
-    if as_json:
-        emit_json(dataset)
-    else:
-        total = sum(q["landmarks_in_sequence"] for q in dataset["queries"])
-        stdout.print(
-            f"wrote {len(dataset['queries'])} queries to {out} ({total} landmark "
-            f"crossings in all); list in {Path(out) / 'dataset.json'}"
-        )
-
-
-@cli.command()
-@click.argument("site", type=click.Path(path_type=Path))
-@click.option("--per-landmark", type=click.IntRange(min=1), default=15, show_default=True)
-@click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--size", type=SIZE, help="Photo size WxH (default the site's camera).")
-@click.option("--out", "out", type=click.Path(path_type=Path), required=True)
-@click.option("--json", "as_json", is_flag=True, help="Print a summary as JSON.")
-def survey(site, per_landmark, seed, size, out, as_json) -> None:
-    """Render survey photos of every landmark with COCO box annotations."""
-    from sweeploc_cli.sim.survey import survey_site
-
-    loaded = load_site_or_fail(site)
-    if size is not None and min(size) < 16:
-        raise click.BadParameter(
-            "frames must be at least 16 pixels on each side", param_hint="--size"
-        )
-    total = per_landmark * len(loaded.landmarks)
-    with progress_bar() as progress:
-        task = progress.add_task("survey photos", total=total)
-        coco = survey_site(
-            loaded, out, per_landmark, seed, size, progress=lambda k: progress.advance(task, k)
-        )
-    summary = {
-        "out": str(out),
-        "images": len(coco["images"]),
-        "annotations": len(coco["annotations"]),
-        "categories": len(coco["categories"]),
-    }
-    if as_json:
-        emit_json(summary)
-    else:
-        stdout.print(
-            f"wrote {summary['images']} photos with {summary['annotations']} boxes of "
-            f"{summary['categories']} landmarks to {out} (annotations.json, COCO)"
-        )
 
 
 # -- entry point -------------------------------------------------------------------------------
@@ -308,14 +62,12 @@ def main(argv=None) -> None:
     sys.exit(rv if isinstance(rv, int) else 0)
 
 
-def _register_pipeline_commands() -> None:
-    from sweeploc_cli.cli import demo as cli_demo
-    from sweeploc_cli.cli import eval as cli_eval
-    from sweeploc_cli.cli import pipeline as cli_pipeline
+def _register_commands() -> None:
+    from sweeploc_cli.cli import demo, pipeline, simulation, sites
+    from sweeploc_cli.cli import eval as evaluation
 
-    cli_pipeline.register(cli)
-    cli_eval.register(cli)
-    cli_demo.register(cli)
+    for group in (sites, simulation, pipeline, evaluation, demo):
+        group.register(cli)
 
 
-_register_pipeline_commands()
+_register_commands()

@@ -36,3 +36,18 @@ def built_tiny_site(tmp_path_factory) -> Path:
     shutil.copytree(TINY_SITE, folder, ignore=shutil.ignore_patterns("build"))
     build_site(load_site(folder), sweeps=2000)
     return folder
+
+
+@pytest.fixture(scope="session")
+def tiny_clip(tmp_path_factory, built_tiny_site) -> Path:
+    """One simulated sweep of the tiny site at (3, 5) m (video.mp4, compass.csv, truth.json),
+    rendered once for the tests that only read it."""
+    from sweeploc_cli.models.site import load_site
+    from sweeploc_cli.sim.clip import SimParams, simulate_clip
+
+    out = tmp_path_factory.mktemp("tiny-clip")
+    params = SimParams(
+        at=(3.0, 5.0), seed=5, size=(320, 240), duration_s=3.0, sweep_deg=300, direction="cw"
+    )
+    simulate_clip(load_site(built_tiny_site), params, out)
+    return out

@@ -7,16 +7,10 @@ import json
 import pytest
 from helpers import run_cli_subprocess
 
-from sweeploc_cli.models.site import load_site
-from sweeploc_cli.sim.clip import SimParams, simulate_clip
-
 
 @pytest.fixture(scope="module")
-def clip(tmp_path_factory, built_tiny_site):
-    out = tmp_path_factory.mktemp("smoke-clip")
-    params = SimParams(at=(3.0, 5.0), seed=5, size=(320, 240), duration_s=3.0, sweep_deg=300)
-    simulate_clip(load_site(built_tiny_site), params, out)
-    return out
+def clip(tiny_clip):
+    return tiny_clip
 
 
 def test_help_and_version_exit_zero():

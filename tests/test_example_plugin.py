@@ -12,9 +12,6 @@ import sys
 import pytest
 from helpers import REPO, run_cli_subprocess
 
-from sweeploc_cli.models.site import load_site
-from sweeploc_cli.sim.clip import SimParams, simulate_clip
-
 EXAMPLE = REPO / "examples" / "sweeploc-example-plugin"
 TRUE_XY = (3.0, 5.0)
 
@@ -35,11 +32,8 @@ def installed(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def clip(tmp_path_factory, built_tiny_site):
-    out = tmp_path_factory.mktemp("example-clip")
-    params = SimParams(at=TRUE_XY, seed=5, size=(320, 240), duration_s=3.0, sweep_deg=300)
-    simulate_clip(load_site(built_tiny_site), params, out)
-    return out
+def clip(tiny_clip):
+    return tiny_clip
 
 
 def test_the_installed_example_is_the_default_locate_stage(installed):

@@ -12,9 +12,7 @@ from sweeploc_cli.core.selection import resolve_selection
 from sweeploc_cli.errors import InputError
 from sweeploc_cli.geometry.boxes import iou_matrix
 from sweeploc_cli.geometry.camera import Intrinsics
-from sweeploc_cli.models.site import load_site
 from sweeploc_cli.query import Query, open_context
-from sweeploc_cli.sim.clip import SimParams, simulate_clip
 from sweeploc_cli.vision.kcf_tracking import (
     BidirectionalKcfTracker,
     KcfSettings,
@@ -194,12 +192,10 @@ def test_frames_must_arrive_in_order():
 
 
 @pytest.fixture(scope="module")
-def rendered(tmp_path_factory, built_tiny_site):
+def rendered(tmp_path_factory, built_tiny_site, tiny_clip):
     root = tmp_path_factory.mktemp("kcf")
     (root / "tiny").symlink_to(built_tiny_site)
-    site = load_site(root / "tiny")
-    params = SimParams(at=(3.0, 5.0), seed=5, size=(320, 240), duration_s=3.0, sweep_deg=300)
-    simulate_clip(site, params, root / "clip")
+    (root / "clip").symlink_to(tiny_clip)
     return root
 
 

@@ -17,7 +17,6 @@ from sweeploc_cli.core.workspace import Workspace
 from sweeploc_cli.errors import InputError
 from sweeploc_cli.models.site import load_site
 from sweeploc_cli.query import Query, open_context
-from sweeploc_cli.sim.clip import SimParams, simulate_clip
 from sweeploc_cli.sitebuild.tables import build_site
 
 TRUE_XY = (3.0, 5.0)
@@ -30,13 +29,8 @@ def site_dir(built_tiny_site):
 
 
 @pytest.fixture(scope="module")
-def clip(tmp_path_factory, site_dir):
-    out = tmp_path_factory.mktemp("clip")
-    params = SimParams(
-        at=TRUE_XY, seed=5, size=(320, 240), duration_s=3.0, sweep_deg=300, direction="cw"
-    )
-    simulate_clip(load_site(site_dir), params, out)
-    return out
+def clip(tiny_clip):
+    return tiny_clip
 
 
 def locate(clip, site_dir, *extra, work=None):

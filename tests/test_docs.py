@@ -52,6 +52,16 @@ def test_global_options_are_documented():
             assert opt in text, opt
 
 
+def test_settings_md_is_what_the_stages_declare():
+    from helpers import run_cli
+
+    result = run_cli("stages", "--markdown")
+    assert result.returncode == 0, result.stderr
+    assert (REPO / "docs" / "settings.md").read_text() == result.stdout, (
+        "docs/settings.md is stale: run `sweeploc stages --markdown > docs/settings.md`"
+    )
+
+
 # -- docs/python-api.md ------------------------------------------------------------------------
 
 

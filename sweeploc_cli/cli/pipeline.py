@@ -63,8 +63,13 @@ def register(cli: click.Group) -> None:
 
 
 @click.command("stages")
-@click.option("--json", "as_json", is_flag=True)
-def stages_cmd(as_json: bool) -> None:
+@click.option("--json", "as_json", is_flag=True, help="Print every stage and setting as JSON.")
+@click.option(
+    "--markdown",
+    is_flag=True,
+    help="Print the settings reference as Markdown (what docs/settings.md holds).",
+)
+def stages_cmd(as_json: bool, markdown: bool) -> None:
     """List every registered stage implementation, per kind."""
     from sweeploc_cli.core.registry import stage_registry
     from sweeploc_cli.core.selection import default_stage
@@ -96,6 +101,11 @@ def stages_cmd(as_json: bool) -> None:
             )
     if as_json:
         emit_json({"stages": rows})
+        return
+    if markdown:
+        from sweeploc_cli.cli.settings_reference import settings_markdown
+
+        click.echo(settings_markdown(rows), nl=False)
         return
     table = Table(title="stage implementations (* = default)")
     for col in ("kind", "name", "v", "description", "settings"):

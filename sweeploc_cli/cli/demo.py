@@ -13,8 +13,6 @@ import click
 from sweeploc_cli.cli.common import load_site_or_fail, open_site_or_fail, progress_bar, stdout
 from sweeploc_cli.cli.pipeline import landmarks_table
 
-BUNDLED_SITE = Path(__file__).resolve().parent.parent / "site_packs" / "food_plaza"
-
 
 def register(cli: click.Group) -> None:
     cli.add_command(demo_cmd)
@@ -24,7 +22,7 @@ def register(cli: click.Group) -> None:
 @click.option(
     "--site",
     type=click.Path(path_type=Path),
-    default=BUNDLED_SITE,
+    default=Path("food_plaza"),
     show_default="the bundled food plaza",
 )
 @click.option("--seed", type=click.IntRange(min=0), help="Sweep seed (default random; printed).")

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import click
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from sweeploc_cli.cli.common import (
@@ -123,7 +124,7 @@ def eval_cmd(
             )
             sys.exit(130)
     for entry in report["skipped_variants"]:
-        stderr.print(f"[bold red]Error:[/] {entry['reason']}; skipped it", highlight=False)
+        stderr.print(f"[bold red]Error:[/] {escape(entry['reason'])}; skipped it", highlight=False)
     _finish(report, Path(folder) / "report.json", as_json, report_table)
 
 
@@ -137,7 +138,8 @@ def _finish(report: dict, path: Path, as_json: bool, report_table) -> None:
         console.print(report_table(report))
         stdout.print(f"report: {path}")
     for failed in report["failed_queries"]:
-        stderr.print(f"[yellow]query {failed['id']} failed:[/] {failed['reason']}", highlight=False)
+        reason = escape(failed["reason"])
+        stderr.print(f"[yellow]query {escape(failed['id'])} failed:[/] {reason}", highlight=False)
     listed = report["dataset"]["queries_listed"]
     evaluated = report["dataset"]["queries_evaluated"]
     if report["failed_queries"]:

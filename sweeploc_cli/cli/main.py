@@ -10,6 +10,7 @@ import sys
 
 import click
 from rich.logging import RichHandler
+from rich.markup import escape
 
 from sweeploc_cli import __version__
 from sweeploc_cli.cli.common import stderr
@@ -37,7 +38,8 @@ def cli(verbose: int) -> None:
 
 
 def _fail(message: str, code: int) -> None:
-    stderr.print(f"[bold red]Error:[/] {message}", highlight=False, soft_wrap=True)
+    # escape: a message may hold brackets ("sweeploc[train]", "[1, 2]") that are not markup
+    stderr.print(f"[bold red]Error:[/] {escape(message)}", highlight=False, soft_wrap=True)
     sys.exit(code)
 
 

@@ -8,6 +8,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import click
+from rich.markup import escape
 from rich.table import Table
 
 from sweeploc_cli.cli.common import (
@@ -243,7 +244,7 @@ def report_location(site, location, as_json: bool, plot: Path | None) -> None:
         _print_location(site.model, loc)
     if not location.success:
         stderr.print(
-            f"[bold red]Error:[/] not localized: {location.reason}",
+            f"[bold red]Error:[/] not localized: {escape(str(location.reason))}",
             highlight=False,
             soft_wrap=True,
         )

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import sys
 from pathlib import Path
 
@@ -10,10 +11,57 @@ from rich.table import Table
 
 from sweeploc_cli.cli.common import emit_json, load_site_or_fail, progress_bar, stdout
 
+log = logging.getLogger(__name__)
+
 
 def register(cli: click.Group) -> None:
+    cli.add_command(sites_cmd)
     cli.add_command(validate_site)
     cli.add_command(build_site_cmd)
+
+
+@click.command("sites")
+@click.option("--json", "as_json", is_flag=True, help="Print the list as JSON.")
+def sites_cmd(as_json: bool) -> None:
+    """List the bundled site packs (SITE may be their name) and whether they are built."""
+    from sweeploc_cli.models.site import bundled_site, bundled_site_names, load_site
+    from sweeploc_cli.sitebuild.tables import find_site_build
+
+    rows = []
+    for name in bundled_site_names():
+        site = load_site(bundled_site(name))
+        build, _ = find_site_build(site)
+        stats = site.statistics()
+        rows.append(
+            {
+                "name": name,
+                "landmarks": stats["landmarks"],
+                "floor_area_m2": stats["floor_area_m2"],
+                "folder": str(site.folder),
+                "built": build is not None,
+                "build": None if build is None else str(build),
+                "detectors": [] if build is None else sorted(_built_families(build, site)),
+            }
+        )
+    if as_json:
+        emit_json({"sites": rows})
+        return
+    table = Table(title="bundled site packs")
+    for col in ("name", "landmarks", "floor (m2)", "built", "folder"):
+        table.add_column(col)
+    for r in rows:
+        built = ("yes: " + ", ".join(r["detectors"] or ["tables only"])) if r["built"] else "no"
+        table.add_row(
+            r["name"], str(r["landmarks"]), f"{r['floor_area_m2']:.0f}", built, r["folder"]
+        )
+    stdout.print(table)
+
+
+def _built_families(build: Path, site) -> list[str]:
+    from sweeploc_cli.sitebuild.detectors import built_detectors
+    from sweeploc_cli.sitebuild.tables import site_content_hash
+
+    return list(built_detectors(build, site_content_hash(site)))
 
 
 @click.command("validate-site")
@@ -80,10 +128,9 @@ def build_site_cmd(
 ) -> None:
     """Build a site: HMM transitions, visibility tables, survey and detectors (all cached)."""
     from sweeploc_cli.sitebuild.run import build_everything
-    from sweeploc_cli.vision.detector import FAMILIES
 
     loaded = load_site_or_fail(site)
-    families = {"all": list(FAMILIES), "none": []}.get(detector, [detector])
+    families = {"all": None, "none": []}.get(detector, [detector])  # all: what can be built
     with progress_bar() as bar:
         summary = build_everything(
             loaded,
@@ -164,9 +211,14 @@ def build_if_needed(site: Path, choices, registry) -> None:
     from sweeploc_cli.sitebuild.run import build_everything
 
     loaded = load_site_or_fail(site)
-    # Without a build, the default is the most preferred detector: the one to build.
+    # Without a build, the default is the most preferred detector this install can build.
+    from sweeploc_cli.vision.detector import build_unavailable
+
     name = dict(choices).get("detect") or default_stage(registry, "detect")
     family = registry.get("detect", name).family
+    if family and "detect" not in dict(choices) and build_unavailable(family):
+        log.warning("%s; building the sift detector instead", build_unavailable(family))
+        family = "sift"
     with progress_bar() as bar:
         build_everything(
             loaded,

@@ -138,9 +138,34 @@ class Site:
 
 
 def site_json_path(path: str | Path) -> Path:
-    """Accept either the site folder or its site.json."""
-    path = Path(path)
+    """Accept the site folder, its site.json, or the name of a bundled site pack."""
+    path = resolve_site(path)
     return path / "site.json" if path.is_dir() else path
+
+
+def resolve_site(path: str | Path) -> Path:
+    """`path` itself when it exists; else the bundled site pack of that name (`food_plaza`)."""
+    path = Path(path)
+    if path.exists() or len(path.parts) != 1:
+        return path
+    return bundled_site(str(path)) or path
+
+
+def bundled_site(name: str) -> Path | None:
+    """The folder of the bundled site pack `name` (installed as `sweeploc_sites`), or None."""
+    try:
+        import sweeploc_sites
+    except ImportError:  # a partial install without the bundled venues
+        return None
+    return sweeploc_sites.folder(name)
+
+
+def bundled_site_names() -> list[str]:
+    try:
+        import sweeploc_sites
+    except ImportError:
+        return []
+    return sweeploc_sites.names()
 
 
 def load_site(path: str | Path) -> Site:

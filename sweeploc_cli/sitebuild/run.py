@@ -5,11 +5,13 @@ What `sweeploc build-site`, `locate --build`, `demo` and `api.build_site` share.
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from sweeploc_cli.errors import InputError
 from sweeploc_cli.models.site import Site
 from sweeploc_cli.sitebuild.detectors import (
     DEFAULT_SURVEY_PER_LANDMARK,
@@ -24,6 +26,8 @@ from sweeploc_cli.sitebuild.tables import (
     find_site_build,
     site_content_hash,
 )
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -56,10 +60,23 @@ def build_everything(
     keep_current: a current build is kept whatever parameters it was made with (what
     `locate --build` wants: a build, not a particular one).
     """
-    from sweeploc_cli.vision.detector import FAMILIES
+    from sweeploc_cli.vision.detector import FAMILIES, build_unavailable
 
     progress = progress or BuildReporter()
-    families = list(FAMILIES) if detectors is None else list(detectors)
+    if detectors is None:  # all that this install can build: without torch, no cnn
+        families = []
+        for name in FAMILIES:
+            why = build_unavailable(name)
+            if why:
+                log.warning("skipping the %s detector: %s", name, why)
+            else:
+                families.append(name)
+    else:
+        families = list(detectors)
+        for name in families:
+            why = build_unavailable(name)
+            if why:
+                raise InputError(why)
     sweeps = DEFAULT_SWEEPS if sweeps is None else sweeps
     grid_step_m = DEFAULT_GRID_STEP_M if grid_step_m is None else grid_step_m
     per_landmark = survey_per_landmark or DEFAULT_SURVEY_PER_LANDMARK

@@ -138,11 +138,18 @@ def _reporter(progress, name: str, total: int):
 
 
 def default_build_dirs(site: Site) -> list[Path]:
-    """SITE/build first; a per-user cache folder for sites in read-only places."""
+    """SITE/build first; a per-user cache folder for sites in read-only or installed places.
+
+    A bundled site pack installed with the package (under site-packages) builds into the
+    cache first: an install folder is no place for 100 MB of products.
+    """
     cache_root = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    folder = Path(site.folder).resolve()
     # Named by the site's folder, so two sites that share a name never share a build.
-    where = hashlib.sha256(str(Path(site.folder).resolve()).encode()).hexdigest()[:8]
-    return [site.folder / "build", cache_root / "sweeploc" / "sites" / f"{site.name}-{where}"]
+    where = hashlib.sha256(str(folder).encode()).hexdigest()[:8]
+    own, cached = folder / "build", cache_root / "sweeploc" / "sites" / f"{site.name}-{where}"
+    installed = bool({"site-packages", "dist-packages"} & set(folder.parts))
+    return [cached, own] if installed else [own, cached]
 
 
 def site_build_fields(build: SiteBuild, params: dict, elapsed_s: float) -> Fill:

@@ -17,6 +17,7 @@ machine with build-site and pass the file with `--set detect.weights=PATH`.
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import logging
 import os
@@ -185,6 +186,12 @@ def _onnx_detector(path: Path, landmark_ids: list[str], options: dict):
 
 def load_weights_file(path, landmark_ids: list[str], options: dict | None = None) -> CnnDetector:
     """A CnnDetector from a cnn.pt; InputError if it is not one or is for other landmarks."""
+    if importlib.util.find_spec("torch") is None:
+        raise InputError(
+            f"cnn weights {path} have no ONNX copies yet, and making them (or running the "
+            "weights) needs torch: pip install 'sweeploc[train]', or rebuild the site where "
+            "torch is installed"
+        )
     import torch
 
     from sweeploc_cli.vision.cnn_model import BoardLocator, CropClassifier

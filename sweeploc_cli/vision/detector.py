@@ -17,6 +17,7 @@ listed in FAMILIES so that build-site can find it without importing torch for si
 from __future__ import annotations
 
 import importlib
+import importlib.util
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from typing import Protocol
@@ -27,6 +28,21 @@ FAMILIES = {
     "cnn": "sweeploc_cli.vision.cnn_detector",
     "sift": "sweeploc_cli.vision.sift_detector",
 }
+
+
+# What building a family needs beyond the runtime install (`pip install 'sweeploc[train]'`).
+BUILD_REQUIRES = {"cnn": "torch"}
+
+
+def build_unavailable(name: str) -> str | None:
+    """Why family `name` cannot be built in this install, or None when it can."""
+    module = BUILD_REQUIRES.get(name)
+    if module is None or importlib.util.find_spec(module) is not None:
+        return None
+    return (
+        f"building the {name} detector needs {module}, which this install lacks; "
+        "install it with: pip install 'sweeploc[train]'"
+    )
 
 
 def family(name: str):

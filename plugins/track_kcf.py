@@ -22,26 +22,11 @@ from contextlib import closing
 import numpy as np
 
 from sweeploc_cli.core.hookspecs import hookimpl
-from sweeploc_cli.core.settings import Setting
+from sweeploc_cli.core.settings import Setting, conf_for, settings_from_dataclass
 from sweeploc_cli.core.stage import Artifact, Stage
 from sweeploc_cli.errors import InputError
 from sweeploc_cli.stagekit.tracks import merge_fragments, roi_bearings_deg
-
-SETTINGS = (
-    "scale",
-    "min_patch_px",
-    "max_patch_px",
-    "max_backtrack_frames",
-    "min_appearance",
-    "motion_tolerance_px",
-    "motion_tolerance_patch",
-    "motion_tolerance_share",
-    "min_inside",
-    "max_misses",
-    "match_iou",
-    "match_margin_px",
-    "reinit_gap_frames",
-)
+from sweeploc_cli.vision.kcf_settings import KcfSettings
 
 
 class KcfTracker(Stage):
@@ -52,66 +37,7 @@ class KcfTracker(Stage):
     description = "tracks each detection forwards and backwards with KCF (paper 4.2)"
     uses = ("video", "compass", "camera")
     settings = (
-        Setting(
-            "scale",
-            0.5,
-            "KCF runs on frames downscaled by this (boxes are reported full-size)",
-            range="0.05..1",
-        ),
-        Setting(
-            "min_patch_px",
-            16,
-            "KCF's patch around a small board, in downscaled pixels",
-            range=">=4",
-        ),
-        Setting(
-            "max_patch_px",
-            32,
-            "KCF halves its input for a bigger patch (its cost ~ area)",
-            range=">=4",
-        ),
-        Setting(
-            "max_backtrack_frames",
-            45,
-            "Past frames kept for backward tracking: back to the previous start frame (the compass"
-            " schedule detects at least every 30 frames) plus a margin.",
-            range=">=0",
-        ),
-        Setting(
-            "min_appearance",
-            0.5,
-            "correlation with the detection's patch below this: lost",
-            range="-1..1",
-        ),
-        Setting(
-            "motion_tolerance_px",
-            24.0,
-            "Residual motion per frame beyond the compass's prediction that ends a track: more "
-            "than this many px (or this share of KCF's patch) plus this share of the prediction.",
-            range=">=0",
-        ),
-        Setting("motion_tolerance_patch", 0.5, range=">=0"),
-        Setting("motion_tolerance_share", 0.3, range=">=0"),
-        Setting(
-            "min_inside", 0.5, "share of the ROI inside the frame to stay in view", range="0..1"
-        ),
-        Setting("max_misses", 2, "frames without a KCF peak before the track ends", range=">=0"),
-        Setting(
-            "match_iou", 0.3, "a detection continues a track it overlaps this much", range="0..1"
-        ),
-        Setting(
-            "match_margin_px",
-            6.0,
-            "boxes grown by this before that IoU (small boards)",
-            range=">=0",
-        ),
-        Setting(
-            "reinit_gap_frames",
-            5,
-            "A track detected again within this many frames of its start (and still on the box) "
-            "keeps its KCF instead of restarting: detections on every frame stay cheap.",
-            range=">=0",
-        ),
+        *settings_from_dataclass(KcfSettings),
         Setting(
             "merge_bearing_deg",
             2.0,
@@ -121,18 +47,14 @@ class KcfTracker(Stage):
     )
 
     def run(self, ctx, upstream) -> Artifact:
-        from sweeploc_cli.vision.kcf_tracking import (
-            BidirectionalKcfTracker,
-            KcfSettings,
-            RotationMotion,
-        )
+        from sweeploc_cli.vision.kcf_tracking import BidirectionalKcfTracker, RotationMotion
 
         detect = upstream["detect"]
         det = detect.arrays
         if ctx.video is None or ctx.camera is None:
             raise InputError("track=kcf needs the query video")
         try:
-            settings = KcfSettings(**{key: self.conf[key] for key in SETTINGS})
+            settings = conf_for(KcfSettings, self.conf)
         except ValueError as exc:
             raise InputError(f"track=kcf: {exc}") from None
         by_frame: dict[int, list] = {}

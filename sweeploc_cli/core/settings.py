@@ -6,6 +6,7 @@ read these declarations.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -34,6 +35,20 @@ class Setting:
 
 def settings_from_conf(conf: dict[str, Any], ranges: dict[str, str]) -> tuple[Setting, ...]:
     return tuple(Setting(key, value, range=ranges.get(key)) for key, value in conf.items())
+
+
+def settings_from_dataclass(cls: type) -> tuple[Setting, ...]:
+    """The Settings of a dataclass whose fields carry `help` and `range` in their metadata,
+    for a stage that hands its conf to such a class (track=kcf and KcfSettings)."""
+    return tuple(
+        Setting(f.name, f.default, f.metadata.get("help", ""), f.metadata.get("range"))
+        for f in dataclasses.fields(cls)
+    )
+
+
+def conf_for(cls: type, conf: dict[str, Any]) -> Any:
+    """An instance of the dataclass `cls` from the keys of `conf` that are its fields."""
+    return cls(**{f.name: conf[f.name] for f in dataclasses.fields(cls) if f.name in conf})
 
 
 def in_range(value: float, allowed: str) -> bool:

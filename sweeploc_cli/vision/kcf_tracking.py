@@ -35,40 +35,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from sweeploc_cli.geometry.boxes import iou_matrix
-
-
-@dataclass(frozen=True)
-class KcfSettings:
-    """How the tracker works; all pixel sizes are full-resolution unless the name says so."""
-
-    scale: float = 0.5  # KCF runs on frames downscaled by this
-    min_patch_px: int = 16  # KCF's patch is at least this big, in downscaled pixels
-    max_patch_px: int = 32  # a bigger box is tracked on a coarser pyramid level (halved)
-    # How far back a new detection is tracked: enough to reach the previous start frame (the
-    # compass schedule detects at least every 30 frames) plus a margin for a board the detector
-    # missed there. On the dev clips no backward track was still going after 45 frames (after
-    # 30: 2, after 20: 18). The window holds this many downscaled BGR frames (360 kB each at
-    # 0.5 for 800x600, so 16 MB).
-    max_backtrack_frames: int = 45
-    min_appearance: float = 0.5  # normalised correlation of the patch with its template
-    # Residual motion allowed per frame beyond the compass's prediction: this many px, or this
-    # share of KCF's patch if more, plus a share of the predicted motion.
-    motion_tolerance_px: float = 24.0
-    motion_tolerance_patch: float = 0.5
-    motion_tolerance_share: float = 0.3
-    min_inside: float = 0.5  # share of the ROI inside the frame for it to count as in view
-    max_misses: int = 2  # consecutive frames KCF may report no peak before the track ends
-    match_iou: float = 0.3  # a detection continues a track whose box overlaps it this much
-    match_margin_px: float = 6.0  # boxes are grown by this before IoU (small far boards)
-    # A detection restarts the track it continues, unless that track started fewer frames ago
-    # than this and still overlaps it well (detections on every frame: KCF fills rare gaps).
-    reinit_gap_frames: int = 5
-
-    def __post_init__(self):
-        if not 0 < self.scale <= 1:
-            raise ValueError("scale must be in (0, 1]")
-        if self.max_backtrack_frames < 0 or self.min_patch_px < 4:
-            raise ValueError("max_backtrack_frames must be >= 0 and min_patch_px >= 4")
+from sweeploc_cli.vision.kcf_settings import KcfSettings
 
 
 @dataclass(frozen=True)

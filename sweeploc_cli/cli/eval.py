@@ -78,28 +78,7 @@ def eval_cmd(
     from sweeploc_cli.evaluate.session import run_evaluation
 
     load_site_or_fail(site)  # one line for an invalid site
-    columns = (
-        TextColumn("[bold]{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-    )
-    failures = 0
-    folder = None
-    with Progress(*columns, console=stderr) as bar:
-        task = None
-
-        def started(plan, queries: int) -> None:
-            nonlocal task, folder
-            folder = plan.report_dir
-            task = bar.add_task(f"{len(plan.selections)} variants", total=queries)
-
-        def advance(query_id, rows):
-            nonlocal failures
-            failures += any(r.get("error") for r in rows.values())
-            label = f"{len(rows)} variants" + (f", {failures} with errors" if failures else "")
-            bar.update(task, advance=1, description=label)
-
+    with _EvalBar() as bar:
         try:
             report = run_evaluation(
                 dataset,
@@ -112,20 +91,45 @@ def eval_cmd(
                 report_dir=report_dir,
                 plots=plots,
                 limit=limit,
-                progress=advance,
-                started=started,
+                progress=bar.query_done,
+                started=bar.start_queries,
             )
         except KeyboardInterrupt:
             bar.stop()
             stderr.print(
-                f"[bold red]Interrupted.[/] Finished queries are kept in {folder}; run the same "
-                "command again to resume.",
+                f"[bold red]Interrupted.[/] Finished queries are kept in {bar.folder}; run the "
+                "same command again to resume.",
                 highlight=False,
             )
             sys.exit(130)
     for entry in report["skipped_variants"]:
         stderr.print(f"[bold red]Error:[/] {escape(entry['reason'])}; skipped it", highlight=False)
-    _finish(report, Path(folder) / "report.json", as_json, report_table)
+    _finish(report, Path(bar.folder) / "report.json", as_json, report_table)
+
+
+class _EvalBar(Progress):
+    """One bar over the queries, counting those with errors as they finish."""
+
+    def __init__(self):
+        columns = (
+            TextColumn("[bold]{task.description}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeElapsedColumn(),
+        )
+        super().__init__(*columns, console=stderr)
+        self.task = None
+        self.folder = None
+        self.failures = 0
+
+    def start_queries(self, plan, queries: int) -> None:
+        self.folder = plan.report_dir
+        self.task = self.add_task(f"{len(plan.selections)} variants", total=queries)
+
+    def query_done(self, query_id, rows) -> None:
+        self.failures += any(r.get("error") for r in rows.values())
+        errors = f", {self.failures} with errors" if self.failures else ""
+        self.update(self.task, advance=1, description=f"{len(rows)} variants{errors}")
 
 
 def _finish(report: dict, path: Path, as_json: bool, report_table) -> None:

@@ -133,21 +133,9 @@ def run_pipeline(
             )
         else:
             _tell(progress, kind, "running")
-            started = time.perf_counter()
-            artifact = check_artifact(stage, stage.run(ctx, dict(artifacts)))
-            elapsed = time.perf_counter() - started
+            artifact, elapsed = _run_stage(stage, ctx, artifacts)
             if workspace is not None:
-                manifest = {
-                    "kind": kind,
-                    "impl": stage.name,
-                    "version": stage.version,
-                    "conf": stage.conf,
-                    "key": key,
-                    "upstream": dict(keys),
-                    "inputs": digests,
-                    "elapsed_s": round(elapsed, 4),
-                    "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-                }
+                manifest = _manifest(stage, key, keys, digests, elapsed)
                 workspace.save_artifact(
                     kind, stage.name, key, artifact, manifest, replace=kind in force
                 )
@@ -156,6 +144,36 @@ def run_pipeline(
             _tell(progress, kind, f"{elapsed:.2f} s")
         keys[kind] = key
     return RunResult(artifacts, records)
+
+
+def _run_stage(
+    stage: Stage, ctx: StageContext, artifacts: dict[str, Artifact]
+) -> tuple[Artifact, float]:
+    """The stage's checked artifact and how long it took."""
+    started = time.perf_counter()
+    artifact = check_artifact(stage, stage.run(ctx, dict(artifacts)))
+    return artifact, time.perf_counter() - started
+
+
+def _manifest(
+    stage: Stage,
+    key: str,
+    upstream_keys: dict[str, str],
+    digests: dict[str, str | None],
+    elapsed_s: float,
+) -> dict:
+    """What the store writes last beside an artifact: how it was made."""
+    return {
+        "kind": stage.kind,
+        "impl": stage.name,
+        "version": stage.version,
+        "conf": stage.conf,
+        "key": key,
+        "upstream": dict(upstream_keys),
+        "inputs": digests,
+        "elapsed_s": round(elapsed_s, 4),
+        "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
 
 
 def _given_key(artifact: Artifact) -> str:

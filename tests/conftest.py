@@ -51,3 +51,18 @@ def tiny_clip(tmp_path_factory, built_tiny_site) -> Path:
     )
     simulate_clip(load_site(built_tiny_site), params, out)
     return out
+
+
+@pytest.fixture(scope="session")
+def sift_tiny_site(tmp_path_factory, built_tiny_site) -> Path:
+    """The built tiny site with a sift detector, indexed from its own survey at the clips'
+    320x240 (at the site's 160x120 SIFT finds too little)."""
+    from sweeploc_cli.models.site import load_site
+    from sweeploc_cli.sim.survey import survey_site
+    from sweeploc_cli.sitebuild.run import build_vision
+
+    folder = tmp_path_factory.mktemp("sift-site") / "tiny"
+    shutil.copytree(built_tiny_site, folder)
+    survey_site(load_site(folder), folder / "survey", per_landmark=4, seed=0, size=(320, 240))
+    build_vision(load_site(folder), folder / "build", ["sift"], survey_per_landmark=4)
+    return folder

@@ -70,25 +70,18 @@ def _python_blocks(path) -> list[str]:
 
 
 @pytest.fixture(scope="module")
-def api_workspace(tmp_path_factory, built_tiny_site, tiny_clip):
-    """What the examples assume: a built site pack in my_site/ (a sift detector included) and
-    a simulated sweep in sweep/, as `sweeploc simulate my_site --out sweep` makes it."""
+def api_workspace(tmp_path_factory, sift_tiny_site, tiny_clip):
+    """What the examples assume: a built site pack in my_site/ (a sift detector included), a
+    simulated sweep in sweep/ and a data set of two sweeps in my_dataset/."""
     from sweeploc_cli.models.site import load_site
     from sweeploc_cli.sim.clip import SimParams
     from sweeploc_cli.sim.dataset_writer import make_dataset
-    from sweeploc_cli.sim.survey import survey_site
-    from sweeploc_cli.sitebuild.run import build_vision
 
     root = tmp_path_factory.mktemp("python-api")
-    site_dir = root / "my_site"
-    shutil.copytree(built_tiny_site, site_dir)
-    # Survey photos at the clip's size: at the tiny site's own 160x120 SIFT finds too little.
-    survey_site(load_site(site_dir), site_dir / "survey", per_landmark=4, seed=0, size=(320, 240))
-    site = load_site(site_dir)
-    build_vision(site, site_dir / "build", ["sift"], survey_per_landmark=4)
+    shutil.copytree(sift_tiny_site, root / "my_site")
     shutil.copytree(tiny_clip, root / "sweep", ignore=shutil.ignore_patterns("*.sweeploc"))
     small = SimParams(size=(320, 240), duration_s=3.0, sweep_deg=300)
-    make_dataset(site, root / "my_dataset", 2, seed=3, base=small)
+    make_dataset(load_site(root / "my_site"), root / "my_dataset", 2, seed=3, base=small)
     return root
 
 

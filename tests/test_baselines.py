@@ -7,7 +7,6 @@ import shutil
 
 import numpy as np
 import pytest
-from helpers import TINY_SITE
 from scipy.optimize import least_squares
 
 from sweeploc_cli.baselines import image_database as idb
@@ -31,8 +30,7 @@ from sweeploc_cli.geometry.triangulation import bearings_deg, wrap_deg
 from sweeploc_cli.models.site import load_site
 from sweeploc_cli.query import Query, open_context
 from sweeploc_cli.sim.clip import SimParams, simulate_clip
-from sweeploc_cli.sim.survey import survey_site
-from sweeploc_cli.sitebuild.tables import build_site, load_site_build
+from sweeploc_cli.sitebuild.tables import load_site_build
 
 TRUE_XY = (3.0, 5.0)
 CLIP_XY = (3.0, 3.0)  # sees north, east and south clear of the pillar
@@ -233,17 +231,10 @@ def test_landmark_ratio_test_compares_with_the_nearest_other_landmark():
 
 
 @pytest.fixture(scope="module")
-def surveyed_site(tmp_path_factory):
-    """A copy of the tiny site with its own small survey (SITE/survey) and a build.
-
-    The photos are 320x240 like the clip: at the site's 160x120 SIFT finds next to nothing.
-    """
-    folder = tmp_path_factory.mktemp("baselines") / "tiny"
-    shutil.copytree(TINY_SITE, folder, ignore=shutil.ignore_patterns("build"))
-    site = load_site(folder)
-    survey_site(site, folder / "survey", per_landmark=4, seed=0, size=(320, 240))
-    build_site(site, sweeps=2000)
-    return folder
+def surveyed_site(sift_tiny_site):
+    """The tiny site with its own small survey (SITE/survey, 4 photos per landmark at 320x240
+    like the clip: at the site's 160x120 SIFT finds next to nothing) and a build."""
+    return sift_tiny_site
 
 
 def _fresh(site_folder):

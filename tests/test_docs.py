@@ -79,7 +79,9 @@ def api_workspace(tmp_path_factory, sift_tiny_site, tiny_clip):
 
     root = tmp_path_factory.mktemp("python-api")
     shutil.copytree(sift_tiny_site, root / "my_site")
-    shutil.copytree(tiny_clip, root / "sweep", ignore=shutil.ignore_patterns("*.sweeploc"))
+    (root / "sweep").mkdir()
+    for name in ("video.mp4", "compass.csv", "truth.json"):  # not what other tests ran there
+        shutil.copy(tiny_clip / name, root / "sweep" / name)
     small = SimParams(size=(320, 240), duration_s=3.0, sweep_deg=300)
     make_dataset(load_site(root / "my_site"), root / "my_dataset", 2, seed=3, base=small)
     return root

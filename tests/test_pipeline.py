@@ -29,8 +29,12 @@ def site_dir(built_tiny_site):
 
 
 @pytest.fixture(scope="module")
-def clip(tiny_clip):
-    return tiny_clip
+def clip(tmp_path_factory, tiny_clip):
+    """This module's own copy of the session's clip: its tests write run folders beside it."""
+    out = tmp_path_factory.mktemp("pipeline-clip")
+    for name in ("video.mp4", "compass.csv", "truth.json"):
+        shutil.copy(tiny_clip / name, out / name)
+    return out
 
 
 def locate(clip, site_dir, *extra, work=None):

@@ -54,6 +54,9 @@ class EvalPlan:
         return folder / f"{query_id}.json"
 
 
+_OPEN_SITES: dict[Path, Site] = {}  # per process and evaluation: each site is loaded once
+
+
 def evaluate(plan: EvalPlan, queries: list[DatasetQuery], jobs: int, progress=None) -> dict:
     """{query id: {variant: row}} for the usable queries; progress(query_id, rows) per query.
 
@@ -61,6 +64,7 @@ def evaluate(plan: EvalPlan, queries: list[DatasetQuery], jobs: int, progress=No
     `plan.threads_per_job` threads for OpenCV and numpy.
     """
     results: dict[str, dict] = {}
+    _OPEN_SITES.clear()  # one evaluation's worth: a site rebuilt since the last one is reloaded
     if jobs <= 1 or len(queries) <= 1:
         _init_worker(plan.threads_per_job)
         for query in queries:
@@ -98,9 +102,6 @@ def _init_worker(threads: int) -> None:
 def _tell(progress, query_id: str, rows: dict) -> None:
     if progress is not None:
         progress(query_id, rows)
-
-
-_OPEN_SITES: dict[Path, Site] = {}  # per worker process: each site is loaded once
 
 
 def open_site_once(path: Path) -> Site:

@@ -260,18 +260,13 @@ class Site:
         upstream: dict[str, Artifact] | None = None,
         progress: Progress | None = None,
     ) -> Location:
-        """Run `kinds` of `selection` on an opened query; the lower level of `locate`."""
-        kinds = tuple(kinds)
-        for kind in force:
-            if kind not in KINDS:
-                raise InputError(
-                    f"--force {kind}: unknown stage kind; choose from {', '.join(KINDS)}"
-                )
-        if upstream is None:
-            check_stage_inputs(ctx, selection, self.registry, kinds)
-        result = run_pipeline(
-            ctx, selection, workspace, self.registry, kinds, force, require_cached, upstream,
-            progress,
+        """Run `kinds` of `selection` on an opened query; the lower level of `locate`.
+
+        The caller checks the stages' inputs first (`check_inputs`), as `locate` does.
+        """
+        result = self.run_stages(
+            ctx, selection, workspace, kinds=kinds, force=force, require_cached=require_cached,
+            upstream=upstream, progress=progress,
         )  # fmt: skip
         location = Location.from_run(result, ctx.video_path)
         if workspace is not None:

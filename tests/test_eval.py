@@ -6,6 +6,7 @@ import shutil
 import pytest
 from helpers import run_cli
 
+from sweeploc_cli.core.files import safe_file_name
 from sweeploc_cli.errors import InputError
 from sweeploc_cli.evaluate.dataset_reader import load_dataset
 from sweeploc_cli.evaluate.metrics import (
@@ -246,3 +247,44 @@ def test_malformed_truth_is_a_query_problem_not_a_crash(dataset, tmp_path):
     assert "truth.json is unusable" in queries[0].problem
     assert "not a JSON object" in queries[1].problem
     assert queries[2].id == "q000" and "listed twice" in queries[2].problem
+
+
+def test_query_ids_and_paths_never_reach_outside_their_folders(dataset, built_tiny_site, tmp_path):
+    """Issue 12, findings 2 and 12: an id like ../../evil names files inside the report; a
+    query path that leaves the data set folder is refused for that query only."""
+    data = _copy(dataset, tmp_path / "in")
+    index = json.loads((data / "dataset.json").read_text())
+    outside = tmp_path / "outside"
+    shutil.copytree(data / "q001", outside)
+    evil = "../../../evil"
+    shutil.copytree(data / "q001", data / "evil-folder")
+    index["queries"] = [
+        {"id": evil, "path": "evil-folder"},
+        {"id": "q-abs", "path": str(outside)},  # absolute: outside the data set
+        {"id": "q-up", "path": "../outside"},
+        {"id": "q-file", "path": "q001", "video": "../../outside/video.mp4"},
+        {"id": "q001", "path": "q001"},
+    ]
+    (data / "dataset.json").write_text(json.dumps(index))
+    report_dir = tmp_path / "deep" / "er" / "report"
+    result = run_cli(
+        "eval", data, "--site", built_tiny_site, *ORACLE, "--jobs", "1", "--report", report_dir,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    report = json.loads((report_dir / "report.json").read_text())
+    reasons = {f["id"]: f["reason"] for f in report["failed_queries"]}
+    assert set(reasons) == {"q-abs", "q-up", "q-file"}
+    assert all("outside the data set folder" in r for r in reasons.values())
+    assert report["dataset"]["queries_evaluated"] == 2  # the evil id and q001
+    assert not (tmp_path / "evil").exists() and not (tmp_path / "deep" / "evil").exists()
+    written = {p.name for p in (report_dir / "queries").iterdir()}
+    assert written == {"q001.json", safe_file_name(evil) + ".json"}
+    assert all(p.resolve().is_relative_to(report_dir.resolve()) for p in report_dir.rglob("*"))
+
+
+def test_safe_file_names_are_plain_and_collision_free():
+    assert safe_file_name("q001") == "q001"
+    names = {safe_file_name(i) for i in ("a/b", "a_b", "a\\b", "..", ".", "../a_b", "a b")}
+    assert len(names) == 7
+    for name in names:
+        assert "/" not in name and "\\" not in name and not name.startswith(".")

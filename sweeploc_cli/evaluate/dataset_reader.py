@@ -12,6 +12,7 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from sweeploc_cli.core.files import inside, safe_file_name
 from sweeploc_cli.errors import InputError
 
 SCHEMA = "sweeploc.dataset"
@@ -120,11 +121,15 @@ def _query(root: Path, n: int, entry) -> DatasetQuery:
     if not isinstance(entry, dict):
         entry = {}
     qid = str(entry.get("id") or f"#{n}")
-    folder = root / str(entry.get("path") or qid)
+    folder = root / str(entry.get("path") or safe_file_name(qid))
     files = {k: folder / str(entry.get(k) or default) for k, default in DEFAULT_FILES.items()}
     query = DatasetQuery(qid, folder, files["video"], files["compass"], files["truth"])
     if not entry.get("id"):
         query.problem = f"entry {n} of dataset.json has no id"
+    for path in (folder, *files.values()):  # a data set reads only what lies inside it
+        if not inside(root, path):
+            query.problem = f"query {qid}: {path} is outside the data set folder {root}"
+            break
     return query
 
 

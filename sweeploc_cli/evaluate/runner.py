@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from sweeploc_cli.core.context import StageContext
-from sweeploc_cli.core.files import write_json_atomic
+from sweeploc_cli.core.files import safe_file_name, write_json_atomic
 from sweeploc_cli.core.selection import Selection
 from sweeploc_cli.errors import SweepLocError
 from sweeploc_cli.evaluate.dataset_reader import DatasetQuery
@@ -51,7 +51,10 @@ class EvalPlan:
     def rows_path(self, query_id: str) -> Path:
         folder = self.report_dir / "queries"
         folder.mkdir(parents=True, exist_ok=True)
-        return folder / f"{query_id}.json"
+        return folder / f"{safe_file_name(query_id)}.json"
+
+    def run_folder(self, query_id: str) -> Path:
+        return self.runs_dir() / safe_file_name(query_id)
 
 
 _OPEN_SITES: dict[Path, Site] = {}  # per process and evaluation: each site is loaded once
@@ -156,7 +159,7 @@ def _run_variant(
 ) -> dict:
     from sweeploc_cli.core.workspace import Workspace
 
-    workspace = Workspace(plan.runs_dir() / query.id)
+    workspace = Workspace(plan.run_folder(query.id))
     try:
         site.check_inputs(ctx, selection)
         location = site.run(ctx, selection, workspace)
@@ -201,7 +204,7 @@ def query_row(query: DatasetQuery, variant: str, result: Location, scale: float 
 
 
 def _plot_query(plan: EvalPlan, site: Site, query: DatasetQuery, name: str, result: Location):
-    path = plan.report_dir / "plots" / f"{query.id}-{name}.png"
+    path = plan.report_dir / "plots" / f"{safe_file_name(query.id)}-{name}.png"
     path.parent.mkdir(parents=True, exist_ok=True)
     try:
         site.plot(result, path)

@@ -6,7 +6,6 @@ It draws on an Agg canvas of its own instead of pyplot, so no global state is to
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import os
@@ -18,6 +17,7 @@ import numpy as np
 from shapely.geometry import LineString, box
 
 from sweeploc_cli.errors import InputError
+from sweeploc_cli.json_reader import parse_json
 
 log = logging.getLogger(__name__)
 
@@ -105,8 +105,8 @@ def _read_truth(video_path) -> np.ndarray | None:
     if not truth_path.is_file():
         return None
     try:
-        raw = json.loads(truth_path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raw = parse_json(truth_path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
         # The truth only decorates the plot; a broken one must not cost the user the image.
         log.warning("plot: ignoring unreadable %s (%s)", truth_path, exc)
         return None

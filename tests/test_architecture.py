@@ -10,10 +10,11 @@ import pytest
 from helpers import REPO
 
 PACKAGE = REPO / "sweeploc_cli"
-BASE = {"__init__", "errors"}  # the package root (version, hookimpl) and the exceptions
+BASE = {"__init__", "errors", "json_reader"}  # the root (version, hookimpl), errors, input JSON
 # What each layer may import at run time, besides BASE and itself.
 ALLOWED = {
     "errors": set(),
+    "json_reader": set(),
     "geometry": set(),
     "models": {"geometry"},
     "core": {"geometry", "models"},

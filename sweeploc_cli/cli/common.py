@@ -9,6 +9,7 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
 from sweeploc_cli.errors import SiteError
+from sweeploc_cli.json_reader import parse_json
 
 stderr = Console(stderr=True)
 stdout = Console()
@@ -69,7 +70,7 @@ class StageSetting(click.ParamType):
                 f"expected KIND.KEY=VALUE (e.g. detect.confusion=0.15), got {value!r}", param, ctx
             )
         try:
-            parsed = json.loads(raw)
+            parsed = parse_json(raw)
         except ValueError:
             parsed = raw
         return kind.strip(), key.strip(), parsed

@@ -86,7 +86,13 @@ def checked_value(setting: Setting, value: Any, where: str) -> Any:
     else:
         return value  # None or a structure: the stage checks it
     if not ok:
-        raise InputError(f"{where}: expected {expected}, got {value!r}")
+        raise InputError(f"{where}: expected {expected}, got {_shown(value)}")
     if setting.range is not None and not in_range(value, setting.range):
-        raise InputError(f"{where}: must be {setting.range}, got {value!r}")
+        raise InputError(f"{where}: must be {setting.range}, got {_shown(value)}")
     return value
+
+
+def _shown(value: Any, limit: int = 60) -> str:
+    """repr(value), cut short: an error line must stay one readable line."""
+    text = repr(value)
+    return text if len(text) <= limit else f"{text[: limit - 3]}..."

@@ -8,7 +8,6 @@ version, and `read_manifest` is the one place that checks them.
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 import tempfile
@@ -20,6 +19,7 @@ from typing import Any
 
 from sweeploc_cli.core.files import write_json_atomic
 from sweeploc_cli.errors import InputError
+from sweeploc_cli.json_reader import parse_json
 
 # fill(staging folder) writes the product's files and returns its manifest fields.
 Fill = Callable[[Path], dict[str, Any]]
@@ -118,7 +118,7 @@ def publish(staging: Path, final: Path, complete: Callable[[], bool] | None = No
 
 def read_json_object(path: Path) -> dict[str, Any]:
     try:
-        obj = json.loads(Path(path).read_text(encoding="utf-8"))
+        obj = parse_json(Path(path).read_text(encoding="utf-8"))
     except (OSError, ValueError) as exc:
         raise InputError(f"cannot read {path}: {exc}") from None
     if not isinstance(obj, dict):

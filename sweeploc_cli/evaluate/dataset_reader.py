@@ -7,13 +7,13 @@ are missing or broken is kept as a `problem`, so the evaluation can report it an
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from sweeploc_cli.core.files import inside, safe_file_name
 from sweeploc_cli.errors import InputError
+from sweeploc_cli.json_reader import parse_json
 
 SCHEMA = "sweeploc.dataset"
 SUPPORTED_VERSIONS = (1,)
@@ -91,7 +91,7 @@ def load_dataset(root: Path, site=None, limit: int | None = None) -> Dataset:
             f"{index} is missing: a data set lists its queries there (see `sweeploc make-dataset`)"
         )
     try:
-        raw = json.loads(index.read_text())
+        raw = parse_json(index.read_text())
     except (OSError, UnicodeDecodeError, ValueError) as exc:
         raise InputError(f"{index} is not readable JSON ({exc})") from None
     if not isinstance(raw, dict) or raw.get("schema") != SCHEMA:
@@ -140,7 +140,7 @@ def _check_query(query: DatasetQuery, site) -> str | None:
     if not query.truth_path.is_file():
         return f"truth {query.truth_path.name} is missing"
     try:
-        query.truth = Truth.from_dict(json.loads(query.truth_path.read_text()))
+        query.truth = Truth.from_dict(parse_json(query.truth_path.read_text()))
     except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError, AttributeError) as exc:
         return f"truth {query.truth_path.name} is unusable: {exc}"
     if site is not None:

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 from sweeploc_cli.core.stage import KINDS
 from sweeploc_cli.errors import InputError
+from sweeploc_cli.json_reader import parse_json
 
 NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]*$")  # also a folder and a JSON key
 
@@ -87,6 +88,6 @@ def parse_variant(spec: str) -> Variant:
 
 def _value(raw: str):
     try:
-        return json.loads(raw)
+        return parse_json(raw)
     except ValueError:
         return raw

@@ -3,16 +3,16 @@ for user confirmation): one clear line when it is unreadable or belongs to anoth
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 from sweeploc_cli.errors import InputError
+from sweeploc_cli.json_reader import parse_json
 
 
 def read_clip_truth(path: Path, frame_count: int | None, who: str) -> dict:
     """truth.json with per-frame boxes; `who` names the stage in the error, e.g. detect=oracle."""
     try:
-        truth = json.loads(Path(path).read_text())
+        truth = parse_json(Path(path).read_text())
     except (OSError, ValueError) as exc:
         raise InputError(f"{who}: cannot read {path}: {exc}") from None
     if (

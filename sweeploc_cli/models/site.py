@@ -6,7 +6,6 @@ problem is collected with its JSON path so the venue operator can fix them in on
 
 from __future__ import annotations
 
-import json
 import math
 import re
 from dataclasses import dataclass, field
@@ -19,6 +18,7 @@ from shapely.geometry import Point, Polygon
 from shapely.validation import explain_validity
 
 from sweeploc_cli.errors import SiteError
+from sweeploc_cli.json_reader import parse_json
 
 SCHEMA = "sweeploc.site"
 SCHEMA_VERSION = 1
@@ -182,10 +182,10 @@ def check_site(path: str | Path) -> tuple[Site | None, list[str]]:
     if not json_path.exists():
         raise SiteError(json_path, ["no such site pack (expected a folder with site.json)"])
     try:
-        raw = json.loads(json_path.read_text(encoding="utf-8"))
+        raw = parse_json(json_path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError) as exc:
         raise SiteError(json_path, [f"cannot read: {exc}"]) from None
-    except json.JSONDecodeError as exc:
+    except ValueError as exc:  # JSONDecodeError or JsonNestingError
         raise SiteError(json_path, [f"not valid JSON: {exc}"]) from None
     if not isinstance(raw, dict):
         raise SiteError(json_path, ["top level must be a JSON object"])

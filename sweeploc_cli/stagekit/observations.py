@@ -8,7 +8,6 @@ Each becomes one row of an identify artifact, so filter and locate run on it unc
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
@@ -16,6 +15,7 @@ import numpy as np
 
 from sweeploc_cli.core.stage import Artifact
 from sweeploc_cli.errors import InputError
+from sweeploc_cli.json_reader import parse_json
 
 # A plain landmark id is trusted this much; the rest is spread so the HMM can still object.
 HARD_ID_PROBABILITY = 0.95
@@ -23,7 +23,7 @@ HARD_ID_PROBABILITY = 0.95
 
 def read_observations(path: Path, landmark_ids: list[str]) -> Artifact:
     try:
-        raw = json.loads(Path(path).read_text(encoding="utf-8-sig"))
+        raw = parse_json(Path(path).read_text(encoding="utf-8-sig"))
     except OSError as exc:
         raise InputError(f"cannot read {path}: {exc.strerror or exc}") from None
     except ValueError as exc:

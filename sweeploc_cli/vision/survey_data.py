@@ -7,7 +7,6 @@ its own photos in the same layout. Category names must be the site's landmark id
 from __future__ import annotations
 
 import hashlib
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -15,6 +14,7 @@ import cv2
 import numpy as np
 
 from sweeploc_cli.errors import InputError
+from sweeploc_cli.json_reader import parse_json
 
 
 @dataclass
@@ -50,7 +50,7 @@ class SurveyData:
         path = folder / "annotations.json"
         try:
             raw = path.read_bytes()
-            coco = json.loads(raw)
+            coco = parse_json(raw)
         except FileNotFoundError:
             raise InputError(f"survey {folder} has no annotations.json") from None
         except (OSError, ValueError) as exc:

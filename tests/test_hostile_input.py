@@ -1,0 +1,85 @@
+"""Hostile input (issue 12): each case one clear line, the right exit code, no traceback."""
+
+import json
+import shutil
+
+import pytest
+from helpers import TINY_SITE, one_error_line, run_cli
+
+from sweeploc_cli.json_reader import JsonNestingError, parse_json
+
+DEEP = "[" * 10_000 + "]" * 10_000  # json.loads raises RecursionError on it
+
+
+def test_parse_json_turns_deep_nesting_into_a_value_error():
+    with pytest.raises(JsonNestingError):
+        parse_json(DEEP)
+    assert isinstance(JsonNestingError("x"), ValueError)
+    assert parse_json('{"a": [1, 2]}') == {"a": [1, 2]}
+
+
+@pytest.fixture
+def deep_site(tmp_path):
+    site = tmp_path / "deep"
+    site.mkdir()
+    (site / "site.json").write_text(DEEP)
+    return site
+
+
+@pytest.mark.parametrize("command", ["validate-site", "simulate", "locate"])
+def test_a_deeply_nested_site_json_is_one_line(command, deep_site, tmp_path):
+    args = {
+        "validate-site": [deep_site],
+        "simulate": [deep_site, "--out", tmp_path / "out"],
+        "locate": [tmp_path / "v.mp4", tmp_path / "c.csv", "--site", deep_site],
+    }[command]
+    result = run_cli(command, *args)
+    assert result.returncode in (1, 2), result.stderr
+    assert "nested too deeply" in (
+        one_error_line(result) if command != "validate-site" else result.stdout + result.stderr
+    )
+    assert not (tmp_path / "out").exists()
+
+
+def test_deeply_nested_observations_and_dataset_are_one_line(built_tiny_site, tmp_path):
+    obs = tmp_path / "obs.json"
+    obs.write_text(DEEP)
+    result = run_cli("triangulate", obs, "--site", built_tiny_site)
+    assert result.returncode == 2
+    assert "nested too deeply" in one_error_line(result)
+    data = tmp_path / "data"
+    data.mkdir()
+    (data / "dataset.json").write_text(DEEP)
+    result = run_cli("eval", data, "--site", built_tiny_site, "--report", tmp_path / "r")
+    assert result.returncode == 2
+    assert "nested too deeply" in one_error_line(result)
+
+
+def test_a_deeply_nested_setting_is_taken_as_text_and_refused(built_tiny_site, tmp_path):
+    result = run_cli(
+        "locate", tmp_path / "v.mp4", tmp_path / "c.csv", "--site", built_tiny_site,
+        "--set", f"locate.sigma_deg={DEEP}",
+    )  # fmt: skip
+    assert result.returncode == 2
+    line = one_error_line(result)
+    assert "--set locate.sigma_deg: expected a number" in line and len(line) < 200
+
+
+def test_a_deeply_nested_truth_fails_its_query_only(tmp_path, built_tiny_site):
+    from sweeploc_cli.evaluate.dataset_reader import load_dataset
+
+    data = tmp_path / "data"
+    (data / "q1").mkdir(parents=True)
+    for name in ("video.mp4", "compass.csv"):
+        (data / "q1" / name).write_text("x")
+    (data / "q1" / "truth.json").write_text(DEEP)
+    (data / "dataset.json").write_text(
+        json.dumps({"schema": "sweeploc.dataset", "queries": [{"id": "q1"}]})
+    )
+    (query,) = load_dataset(data).queries
+    assert "nested too deeply" in query.problem
+
+
+def test_a_tiny_site_copy_still_validates(tmp_path):
+    shutil.copytree(TINY_SITE, tmp_path / "t", ignore=shutil.ignore_patterns("build"))
+    assert run_cli("validate-site", tmp_path / "t").returncode == 0

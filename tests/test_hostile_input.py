@@ -83,3 +83,59 @@ def test_a_deeply_nested_truth_fails_its_query_only(tmp_path, built_tiny_site):
 def test_a_tiny_site_copy_still_validates(tmp_path):
     shutil.copytree(TINY_SITE, tmp_path / "t", ignore=shutil.ignore_patterns("build"))
     assert run_cli("validate-site", tmp_path / "t").returncode == 0
+
+
+@pytest.mark.parametrize(
+    "args, expected",
+    [
+        (["--seed", "-1"], "'--seed': -1 is not in the range"),
+        (["--start-deg", "inf"], "--start-deg: must be a finite number"),
+        (["--start-deg", "nan"], "--start-deg: must be a finite number"),
+        (["--sweep-deg", "nan"], "--sweep-deg: must be a finite number"),
+        (["--fps", "1e7", "--duration-s", "120", "--exposure-s", "0"], "--fps: must be positive"),
+        (["--fps", "240", "--duration-s", "120", "--exposure-s", "0"], "more than 7200 frames"),
+        (["--size", "16x16", "--duration-s", "120", "--fps", "1e7"], "--fps: must be positive"),
+        (["--pedestrians", "100000"], "--pedestrians: at most 500"),
+        (["--arm-radius-m", "1e9"], "--arm-radius-m: at most 2 m"),
+    ],
+)
+def test_simulate_refuses_what_would_hang_or_crash(args, expected, tmp_path):
+    """Issue 12, findings 1, 3, 5: one line, exit 2, and no output folder left behind."""
+    out = tmp_path / "out"
+    result = run_cli("simulate", TINY_SITE, "--out", out, *args)
+    assert result.returncode == 2, result.stderr
+    assert expected in one_error_line(result)
+    assert not out.exists()
+
+
+def test_make_dataset_refuses_a_negative_seed_without_leaving_a_folder(tmp_path):
+    out = tmp_path / "data"
+    result = run_cli("make-dataset", TINY_SITE, "--out", out, "--seed", "-1")
+    assert result.returncode == 2 and "'--seed'" in one_error_line(result)
+    assert not out.exists()
+
+
+def test_random_positions_honour_the_clearance_or_refuse(tmp_path):
+    """Issue 12, finding 8: without --at, an arm radius the floor plan has no room for was
+    silently ignored (the sweep rendered 0.68 m from a wall)."""
+    from helpers import write_site
+
+    raw = json.loads((TINY_SITE / "site.json").read_text())
+    raw["boundary"] = [[0, 0], [12, 0], [12, 3], [0, 3]]  # a 3 m wide corridor
+    raw["obstacles"], raw["magnetic_zones"] = [], []
+    raw["landmarks"] = [
+        {**raw["landmarks"][0], "xy_m": [4, 3]},
+        {**raw["landmarks"][2], "xy_m": [6, 0]},
+    ]
+    site = write_site(tmp_path / "corridor", raw)
+    for command in ("simulate", "make-dataset"):
+        out = tmp_path / command
+        result = run_cli(command, site, "--out", out, "--arm-radius-m", "1.6")
+        assert result.returncode == 2, result.stderr
+        assert "1.75 m from every wall" in one_error_line(result)
+        assert not out.exists()
+    ok = run_cli("simulate", site, "--out", tmp_path / "ok", "--arm-radius-m", "1.2",
+                 "--size", "64x48", "--duration-s", "1.5", "--json")  # fmt: skip
+    assert ok.returncode == 0, ok.stderr
+    x, y = json.loads(ok.stdout)["position_xy_m"]
+    assert 1.35 - 1e-6 <= y <= 3 - 1.35 + 1e-6  # 1.2 m arm + 0.15 m from both walls

@@ -91,7 +91,7 @@ def _sim_params(kwargs, **extra):
     help="Folder for video.mp4, compass.csv and truth.json.",
 )
 @click.option("--at", type=AT, help="Standing position X,Y in metres (default random).")
-@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @sim_options
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 def simulate(site, out, at, seed, as_json, **kwargs) -> None:
@@ -163,7 +163,7 @@ def _print_clip_summary(s: dict) -> None:
 @click.command("make-dataset")
 @click.argument("site", type=click.Path(path_type=Path))
 @click.option("--queries", type=click.IntRange(min=1), default=10, show_default=True)
-@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.option("--out", "out", type=click.Path(path_type=Path), required=True)
 @sim_options
 @click.option("--json", "as_json", is_flag=True, help="Print dataset.json's content.")
@@ -192,7 +192,7 @@ def make_dataset_cmd(site, queries, seed, out, as_json, **kwargs) -> None:
 @click.command()
 @click.argument("site", type=click.Path(path_type=Path))
 @click.option("--per-landmark", type=click.IntRange(min=1), default=15, show_default=True)
-@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.option("--size", type=SIZE, help="Photo size WxH (default the site's camera).")
 @click.option("--out", "out", type=click.Path(path_type=Path), required=True)
 @click.option("--json", "as_json", is_flag=True, help="Print a summary as JSON.")

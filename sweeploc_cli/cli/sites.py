@@ -120,7 +120,7 @@ def validate_site(site: Path, as_json: bool) -> None:
     show_default=True,
     help="Photos per landmark when the survey is rendered (a site without SITE/survey/).",
 )
-@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.option("--force", is_flag=True, help="Rebuild even if a current build exists.")
 @click.option("--json", "as_json", is_flag=True)
 def build_site_cmd(

@@ -71,8 +71,13 @@ def safe_file_name(text: str) -> str:
 
 
 def inside(folder: Path, path: Path) -> bool:
-    """Whether `path` resolves to somewhere inside `folder` (symbolic links followed)."""
-    return Path(path).resolve().is_relative_to(Path(folder).resolve())
+    """Whether `path`, written relative to `folder` or absolute, names a place inside it.
+
+    Judged on the names (`..` and absolute paths leave), not by following symbolic links: a
+    link inside a data set was put there by whoever made it (derived data sets link to the
+    files they share with their source).
+    """
+    return Path(os.path.abspath(path)).is_relative_to(os.path.abspath(folder))
 
 
 def ensure_writable_dir(path: Path) -> Path:

@@ -25,6 +25,12 @@ from sweeploc_cli.sim.video_writer import VideoSink
 TRUTH_SCHEMA = "sweeploc.truth"
 TRUTH_VERSION = 1
 KEYFRAME_BASELINE_M = 0.05  # a strip serves frames whose camera is within ~5 cm of it
+# Limits on what one simulated clip may ask for (docs/simulator.md): beyond them a request is
+# a typo, and would take minutes or all the memory (an fps of 1e7 asked for 1.2e9 frames).
+MAX_FPS = 240.0
+MAX_FRAMES = 7_200  # 2 minutes at 60 fps
+MAX_PEDESTRIANS = 500  # 3,000 took 22 s to place
+MAX_ARM_RADIUS_M = 2.0  # a phone held at arm's length is ~0.3-0.7 m from the turning axis
 
 
 @dataclass(frozen=True)
@@ -49,10 +55,25 @@ class SimParams:
         def bad(flag, msg):
             raise InputError(f"{flag}: {msg}")
 
-        if self.fps <= 0 or not math.isfinite(self.fps):
-            bad("--fps", f"must be positive, got {self.fps}")
+        if self.seed < 0:
+            bad("--seed", f"must not be negative, got {self.seed}")
+        if not 0 < self.fps <= MAX_FPS:  # also false for NaN
+            bad("--fps", f"must be positive, at most {MAX_FPS:g}, got {self.fps}")
         if self.duration_s is not None and not 0 < self.duration_s <= 120:
             bad("--duration-s", f"must be positive (at most 120 s), got {self.duration_s}")
+        if (self.duration_s or 8.0) * self.fps > MAX_FRAMES:
+            bad(
+                "--fps",
+                f"{self.duration_s or 8.0:g} s at {self.fps:g} fps is more than {MAX_FRAMES} "
+                "frames; lower --fps or --duration-s",
+            )
+        for flag, value in (("--start-deg", self.start_deg), ("--sweep-deg", self.sweep_deg)):
+            if value is not None and not math.isfinite(value):
+                bad(flag, f"must be a finite number of degrees, got {value}")
+        if self.pedestrians > MAX_PEDESTRIANS:
+            bad("--pedestrians", f"at most {MAX_PEDESTRIANS}, got {self.pedestrians}")
+        if self.arm_radius_m > MAX_ARM_RADIUS_M:
+            bad("--arm-radius-m", f"at most {MAX_ARM_RADIUS_M:g} m, got {self.arm_radius_m:g}")
         if self.size is not None and min(self.size) <= 0:
             bad("--size", f"width and height must be positive, got {self.size[0]}x{self.size[1]}")
         if self.size is not None and max(self.size) > 8192:
@@ -82,6 +103,15 @@ class SimParams:
 def sweep_clearance_m(params: SimParams) -> float:
     """Room needed around the standing point: the phone travels on the arm while turning."""
     return params.arm_radius_m + 0.15
+
+
+def check_room_to_turn(site, clearance_m: float) -> None:
+    """Some standing point must be clearance_m from every wall (random positions honour it)."""
+    if site.accessible_area.buffer(-clearance_m).is_empty:
+        raise InputError(
+            f"no point of {site.name} is {clearance_m:.2f} m from every wall, the room a sweep "
+            "needs to turn (--arm-radius-m + 0.15 m)"
+        )
 
 
 def check_position(site, xy, clearance_m: float) -> None:
@@ -133,6 +163,7 @@ def simulate_clip(site, params: SimParams, out_dir: Path, progress=None) -> dict
         check_position(site, params.at, clearance)
         body = np.asarray(params.at, float)
     else:
+        check_room_to_turn(site, clearance)
         body = site.geometry.random_accessible_points(rng_pos, 1, margin_m=clearance)[0]
 
     size = params.size or (site.camera.width_px, site.camera.height_px)

@@ -9,7 +9,8 @@ from pathlib import Path
 import numpy as np
 
 from sweeploc_cli.core.files import ensure_writable_dir, write_json_atomic
-from sweeploc_cli.sim.clip import SimParams, simulate_clip, sweep_clearance_m
+from sweeploc_cli.errors import InputError
+from sweeploc_cli.sim.clip import SimParams, check_room_to_turn, simulate_clip, sweep_clearance_m
 
 log = logging.getLogger(__name__)
 DATASET_SCHEMA = "sweeploc.dataset"
@@ -49,6 +50,9 @@ def make_dataset(
     dataset.json is written last, so an interrupted run never looks like a finished data set.
     """
     base.validate()
+    if seed < 0:
+        raise InputError(f"--seed: must not be negative, got {seed}")
+    check_room_to_turn(site, sweep_clearance_m(base))  # before the output folder exists
     out_dir = ensure_writable_dir(Path(out_dir))
     rng = np.random.default_rng(seed)
     positions = spread_positions(site, queries, rng, sweep_clearance_m(base))

@@ -166,7 +166,7 @@ class MovipsLocator(Locator):
             raise InputError(f"locate=movips needs filter=movips upstream, not filter {method!r}")
         return Artifact(data=self.locate(ctx.site, ctx.build, observations_of(upstream)))
 
-    def locate(self, site, build, observations: list[dict], prior=None) -> dict:
+    def locate(self, site, build, observations: list[dict], prior=None, source="the video") -> dict:
         from sweeploc_cli.baselines.movips_geometry import position_from_scale
 
         sightings = usable_sightings(observations, build)

@@ -273,10 +273,10 @@ class SextantLocator(Locator):
     def landmarks_needed(self) -> int:
         return 3
 
-    def locate(self, site, build, observations: list[dict], prior=None) -> dict:
+    def locate(self, site, build, observations: list[dict], prior=None, source="the video") -> dict:
         if not observations:  # say why in Sextant's terms, not "no landmark recognised"
             return failure(self.name, "no pivot photo matched a landmark's benchmark photos")
-        return super().locate(site, build, observations, prior)
+        return super().locate(site, build, observations, prior, source)
 
     def solve(self, site, build, sightings, prior) -> dict:
         from sweeploc_cli.baselines.pivots import spread_triple

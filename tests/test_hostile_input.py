@@ -139,3 +139,34 @@ def test_random_positions_honour_the_clearance_or_refuse(tmp_path):
     assert ok.returncode == 0, ok.stderr
     x, y = json.loads(ok.stdout)["position_xy_m"]
     assert 1.35 - 1e-6 <= y <= 3 - 1.35 + 1e-6  # 1.2 m arm + 0.15 m from both walls
+
+
+def test_survey_file_names_of_two_similar_ids_never_collide(tmp_path):
+    """Issue 12, finding 9: ids a/b and a_b both wrote images/a_b_00.jpg."""
+    from helpers import write_site
+
+    raw = json.loads((TINY_SITE / "site.json").read_text())
+    raw["landmarks"][0]["id"], raw["landmarks"][1]["id"] = "a/b", "a_b"
+    site = write_site(tmp_path / "ids", raw)
+    out = tmp_path / "survey"
+    result = run_cli("survey", site, "--out", out, "--per-landmark", "1", "--size", "64x48")
+    assert result.returncode == 0, result.stderr
+    coco = json.loads((out / "annotations.json").read_text())
+    names = [image["file_name"] for image in coco["images"]]
+    assert len(names) == len(set(names)) == len(list((out / "images").iterdir()))
+    assert "images/a_b_00.jpg" in names and any(n.startswith("images/a_b-") for n in names)
+
+
+def test_a_folder_given_as_the_video_says_so(built_tiny_site, tiny_clip, tmp_path):
+    result = run_cli("locate", tmp_path, tiny_clip / "compass.csv", "--site", built_tiny_site)
+    assert result.returncode == 2
+    assert "is a folder, not a video file" in one_error_line(result)
+
+
+def test_triangulate_without_observations_does_not_blame_a_video(built_tiny_site, tmp_path):
+    obs = tmp_path / "obs.json"
+    obs.write_text(json.dumps({"observations": []}))
+    result = run_cli("triangulate", obs, "--site", built_tiny_site)
+    assert result.returncode == 1  # a normal "not localized" result, as docs/triangulate.md says
+    line = one_error_line(result)
+    assert "no landmark was recognised in the observations" in line and "video" not in line

@@ -37,6 +37,8 @@ class VideoSource:
 
     def __init__(self, path: str | Path, max_side_px: int | None = None):
         self.path = Path(path)
+        if self.path.is_dir():
+            raise InputError(f"video {self.path} is a folder, not a video file")
         if not self.path.is_file():
             raise InputError(f"video {self.path} does not exist")
         capture = cv2.VideoCapture(str(self.path))

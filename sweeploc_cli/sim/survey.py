@@ -6,13 +6,12 @@ This is what a surveyor does in a real venue (paper 7.1: ~15 photos per landmark
 
 from __future__ import annotations
 
-import re
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from sweeploc_cli.core.files import staged_output, write_json_atomic
+from sweeploc_cli.core.files import safe_file_name, staged_output, write_json_atomic
 from sweeploc_cli.geometry.camera import Intrinsics
 from sweeploc_cli.sim.clip import strip_for_poses
 from sweeploc_cli.sim.frames import FrameMaker, random_photometry
@@ -75,8 +74,8 @@ def survey_site(
                         progress(1)
                     continue
                 record = _photo(site, scene, K, index, xy, rng)
-                safe_id = re.sub(r"[^A-Za-z0-9_.-]", "_", landmark.id)
-                name = f"images/{safe_id}_{k:02d}.jpg"
+                # ids a/b and a_b must not share a file (issue 12, finding 9)
+                name = f"images/{safe_file_name(landmark.id)}_{k:02d}.jpg"
                 cv2.imwrite(str(stage / name), record.pop("image"), [cv2.IMWRITE_JPEG_QUALITY, 92])
                 image_id = len(images) + 1
                 images.append(

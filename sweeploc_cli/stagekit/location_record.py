@@ -55,12 +55,18 @@ def failure(method: str, reason: str, sightings: Sightings | None = None) -> dic
     }
 
 
-def too_few_landmarks(method: str, sightings: Sightings, needed: int = 2) -> dict | None:
-    """The failure for fewer than `needed` usable landmarks, or None when there are enough."""
+def too_few_landmarks(
+    method: str, sightings: Sightings, needed: int = 2, source: str = "the video"
+) -> dict | None:
+    """The failure for fewer than `needed` usable landmarks, or None when there are enough.
+
+    source: where the landmarks were looked for ("the video", or the observations given to
+    `triangulate`), for the reason.
+    """
     if len(sightings) >= needed:
         return None
     if not len(sightings):
-        return failure(method, "no landmark was recognised in the video", sightings)
+        return failure(method, f"no landmark was recognised in {source}", sightings)
     return failure(
         method, f"fewer than {needed} usable landmarks (got {len(sightings)})", sightings
     )

@@ -25,7 +25,10 @@ class Locator(Stage):
     uses = ("site",)
 
     def run(self, ctx: StageContext, upstream: dict[str, Artifact]) -> Artifact:
-        return Artifact(data=self.locate(ctx.site, ctx.build, observations_of(upstream), ctx.prior))
+        # triangulate has observations but no video: say where nothing was found
+        source = "the video" if ctx.video is not None else "the observations"
+        observations = observations_of(upstream)
+        return Artifact(data=self.locate(ctx.site, ctx.build, observations, ctx.prior, source))
 
     def locate(
         self,
@@ -33,10 +36,11 @@ class Locator(Stage):
         build: SiteBuild | None,
         observations: list[dict[str, Any]],
         prior: Prior | None = None,
+        source: str = "the video",
     ) -> dict[str, Any]:
         """location.json's dict; callable without a context (tests, notebooks)."""
         sightings = usable_sightings(observations, build)
-        too_few = too_few_landmarks(self.name, sightings, self.landmarks_needed())
+        too_few = too_few_landmarks(self.name, sightings, self.landmarks_needed(), source)
         if too_few is not None:
             return too_few
         return self.solve(site, build, sightings, prior)

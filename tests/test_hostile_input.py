@@ -170,3 +170,19 @@ def test_triangulate_without_observations_does_not_blame_a_video(built_tiny_site
     assert result.returncode == 1  # a normal "not localized" result, as docs/triangulate.md says
     line = one_error_line(result)
     assert "no landmark was recognised in the observations" in line and "video" not in line
+
+
+def test_coordinates_of_1e300_are_one_problem_each_without_warnings(tmp_path):
+    """Issue 12, finding 10: bogus problems and a shapely overflow warning on stderr."""
+    from helpers import write_site
+
+    raw = json.loads((TINY_SITE / "site.json").read_text())
+    raw["landmarks"][0]["xy_m"] = [1e300, 10]
+    raw["landmarks"][1]["width_m"] = 1e300
+    site = write_site(tmp_path / "huge", raw)
+    result = run_cli("validate-site", site, "--json")
+    assert result.returncode == 1
+    problems = json.loads(result.stdout)["problems"]
+    assert len(problems) == 2, problems
+    assert all("within +-1e+06" in p for p in problems)
+    assert "Warning" not in result.stderr and "overflow" not in result.stderr

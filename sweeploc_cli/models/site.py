@@ -38,6 +38,11 @@ FRONT_CLEARANCE_M = 0.5
 _COLOR = re.compile(r"^#[0-9A-Fa-f]{6}$")
 
 
+# Local metres: a venue spans at most a few km. Beyond this a number is a unit mistake (or an
+# attack), and shapely's arithmetic overflows on values like 1e300.
+MAX_COORDINATE_M = 1e6
+
+
 @dataclass(frozen=True)
 class Logo:
     source: str  # "simple-icons" or "image"
@@ -218,6 +223,9 @@ class _SiteParser:
         if not math.isfinite(value):
             self.problem(f"{where}.{key}", "must be finite")
             return None
+        if abs(value) > MAX_COORDINATE_M:
+            self.problem(f"{where}.{key}", f"must be within +-{MAX_COORDINATE_M:g}, got {value:g}")
+            return None
         if positive and value <= 0:
             self.problem(f"{where}.{key}", f"must be positive, got {value}")
             return None
@@ -228,10 +236,12 @@ class _SiteParser:
             isinstance(value, (list, tuple))
             and len(value) == 2
             and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
-            and all(math.isfinite(v) for v in value)
+            and all(math.isfinite(v) and abs(v) <= MAX_COORDINATE_M for v in value)
         )
         if not ok:
-            self.problem(where, f"must be [x, y] in metres, got {value!r}")
+            self.problem(
+                where, f"must be [x, y] in metres within +-{MAX_COORDINATE_M:g}, got {value!r}"
+            )
             return None
         return (float(value[0]), float(value[1]))
 

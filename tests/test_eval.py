@@ -288,3 +288,14 @@ def test_safe_file_names_are_plain_and_collision_free():
     assert len(names) == 7
     for name in names:
         assert "/" not in name and "\\" not in name and not name.startswith(".")
+
+
+def test_failure_reasons_keep_their_brackets(dataset, built_tiny_site, tmp_path):
+    """Issue 12, finding 11: rich markup swallowed `[x, y]` of "has no position_xy_m [x, y]"."""
+    data = _copy(dataset, tmp_path)
+    (data / "q000" / "truth.json").write_text(json.dumps({"position_xy_m": "here"}))
+    result = run_cli(
+        "eval", data, "--site", built_tiny_site, *ORACLE, "--jobs", "1",
+        "--report", tmp_path / "r", "--limit", "1",
+    )  # fmt: skip
+    assert "has no position_xy_m [x, y] in metres" in " ".join(result.stderr.split())

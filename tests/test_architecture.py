@@ -10,11 +10,12 @@ import pytest
 from helpers import REPO
 
 PACKAGE = REPO / "sweeploc_cli"
-BASE = {"__init__", "errors", "json_reader"}  # the root (version, hookimpl), errors, input JSON
+BASE = {"__init__", "errors", "json_reader", "paths"}  # root, errors, input JSON, input paths
 # What each layer may import at run time, besides BASE and itself.
 ALLOWED = {
     "errors": set(),
     "json_reader": set(),
+    "paths": set(),
     "geometry": set(),
     "models": {"geometry"},
     "core": {"geometry", "models"},

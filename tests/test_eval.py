@@ -6,7 +6,6 @@ import shutil
 import pytest
 from helpers import run_cli
 
-from sweeploc_cli.core.files import safe_file_name
 from sweeploc_cli.errors import InputError
 from sweeploc_cli.evaluate.dataset_reader import load_dataset
 from sweeploc_cli.evaluate.metrics import (
@@ -17,6 +16,7 @@ from sweeploc_cli.evaluate.metrics import (
 )
 from sweeploc_cli.evaluate.variants import PAPER_VARIANTS, parse_variant
 from sweeploc_cli.models.site import load_site
+from sweeploc_cli.paths import safe_file_name
 from sweeploc_cli.sim.clip import SimParams
 from sweeploc_cli.sim.dataset_writer import make_dataset
 

@@ -186,3 +186,20 @@ def test_coordinates_of_1e300_are_one_problem_each_without_warnings(tmp_path):
     assert len(problems) == 2, problems
     assert all("within +-1e+06" in p for p in problems)
     assert "Warning" not in result.stderr and "overflow" not in result.stderr
+
+
+@pytest.mark.parametrize("logo_path", ["../outside.png", "/etc/hostname", "sub/../../outside.png"])
+def test_a_logo_path_outside_the_site_folder_is_refused(logo_path, tmp_path):
+    """Issue 12, finding 12: a logo path ../../outside.png validated."""
+    import cv2
+    import numpy as np
+    from helpers import write_site
+
+    cv2.imwrite(str(tmp_path / "outside.png"), np.full((20, 40, 3), 200, np.uint8))
+    raw = json.loads((TINY_SITE / "site.json").read_text())
+    raw["landmarks"][0]["logo"] = {"source": "image", "path": logo_path}
+    site = write_site(tmp_path / "site", raw)
+    result = run_cli("validate-site", site, "--json")
+    assert result.returncode == 1
+    (problem,) = json.loads(result.stdout)["problems"]
+    assert "is outside the site folder" in problem

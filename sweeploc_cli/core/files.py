@@ -5,10 +5,8 @@ The one JSON and the one NPZ writer of the project; products go through core/sto
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
-import re
 import shutil
 import tempfile
 from collections.abc import Iterator
@@ -55,29 +53,6 @@ def write_npz_atomic(path: Path, arrays: dict, compressed: bool = True) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
-
-
-_SAFE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,99}")
-
-
-def safe_file_name(text: str) -> str:
-    """A file name for an id from input data: the id itself when it is plain (letters, digits,
-    `.`, `_`, `-`, at most 100, not starting with a dot), else a cleaned copy plus a hash of the
-    id, so that no id reaches outside its folder and two ids never share a name."""
-    if _SAFE_NAME.fullmatch(text) and ".." not in text:
-        return text
-    cleaned = re.sub(r"[^A-Za-z0-9._-]+", "_", text).strip("._")[:60] or "id"
-    return f"{cleaned}-{hashlib.sha256(text.encode()).hexdigest()[:12]}"
-
-
-def inside(folder: Path, path: Path) -> bool:
-    """Whether `path`, written relative to `folder` or absolute, names a place inside it.
-
-    Judged on the names (`..` and absolute paths leave), not by following symbolic links: a
-    link inside a data set was put there by whoever made it (derived data sets link to the
-    files they share with their source).
-    """
-    return Path(os.path.abspath(path)).is_relative_to(os.path.abspath(folder))
 
 
 def ensure_writable_dir(path: Path) -> Path:

@@ -11,9 +11,9 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from sweeploc_cli.core.files import inside, safe_file_name
 from sweeploc_cli.errors import InputError
 from sweeploc_cli.json_reader import parse_json
+from sweeploc_cli.paths import inside, safe_file_name
 
 SCHEMA = "sweeploc.dataset"
 SUPPORTED_VERSIONS = (1,)

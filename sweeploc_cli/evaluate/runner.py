@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from sweeploc_cli.core.context import StageContext
-from sweeploc_cli.core.files import safe_file_name, write_json_atomic
+from sweeploc_cli.core.files import write_json_atomic
 from sweeploc_cli.core.selection import Selection
 from sweeploc_cli.errors import SweepLocError
 from sweeploc_cli.evaluate.dataset_reader import DatasetQuery
@@ -27,6 +27,7 @@ from sweeploc_cli.evaluate.metrics import (
     keyframe_precision_recall,
     position_error_m,
 )
+from sweeploc_cli.paths import safe_file_name
 
 if TYPE_CHECKING:
     from sweeploc_cli.site_runtime import Location, Site

@@ -19,6 +19,7 @@ from shapely.validation import explain_validity
 
 from sweeploc_cli.errors import SiteError
 from sweeploc_cli.json_reader import parse_json
+from sweeploc_cli.paths import inside
 
 SCHEMA = "sweeploc.site"
 SCHEMA_VERSION = 1
@@ -461,6 +462,10 @@ class _SiteParser:
             rel = raw.get("path")
             if not isinstance(rel, str):
                 self.problem(f"{where}.path", "must be a path relative to the site folder")
+                return None
+            if Path(rel).is_absolute() or not inside(self.folder, self.folder / rel):
+                # a site pack reads only its own files (issue 12, finding 12)
+                self.problem(f"{where}.path", f"{rel!r} is outside the site folder")
                 return None
             path = (self.folder / rel).resolve()
             from sweeploc_cli.models.logos import image_readable

@@ -11,8 +11,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from sweeploc_cli.core.files import safe_file_name, staged_output, write_json_atomic
+from sweeploc_cli.core.files import staged_output, write_json_atomic
 from sweeploc_cli.geometry.camera import Intrinsics
+from sweeploc_cli.paths import safe_file_name
 from sweeploc_cli.sim.clip import strip_for_poses
 from sweeploc_cli.sim.frames import FrameMaker, random_photometry
 from sweeploc_cli.sim.pedestrians import spawn_pedestrians

@@ -203,3 +203,42 @@ def test_a_logo_path_outside_the_site_folder_is_refused(logo_path, tmp_path):
     assert result.returncode == 1
     (problem,) = json.loads(result.stdout)["problems"]
     assert "is outside the site folder" in problem
+
+
+def test_a_decompression_bomb_logo_is_refused_without_decoding(tmp_path):
+    """Issue 12, finding 7: a 20000x20000 PNG (1.1 MB) validated, taking 2.4 GB and 15 s."""
+    import resource
+    import time
+
+    import numpy as np
+    from helpers import write_site
+    from PIL import Image
+
+    Image.fromarray(np.zeros((20000, 20000), np.uint8)).save(tmp_path / "bomb.png", optimize=True)
+    raw = json.loads((TINY_SITE / "site.json").read_text())
+    raw["landmarks"][0]["logo"] = {"source": "image", "path": "bomb.png"}
+    site = write_site(tmp_path / "site", raw)
+    shutil.move(tmp_path / "bomb.png", site / "bomb.png")
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    started = time.perf_counter()
+    result = run_cli("validate-site", site, "--json")
+    assert time.perf_counter() - started < 5
+    assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before < 500_000  # KB
+    assert result.returncode == 1
+    (problem,) = json.loads(result.stdout)["problems"]
+    assert "more than 50,000,000 pixels" in problem
+    assert "Warning" not in result.stderr
+
+
+def test_a_survey_photo_too_big_is_one_line(tmp_path):
+    from sweeploc_cli.errors import InputError
+    from sweeploc_cli.vision.survey_data import SurveyImage
+
+    path = tmp_path / "huge.png"
+    import numpy as np
+    from PIL import Image
+
+    Image.fromarray(np.zeros((8000, 8000), np.uint8)).save(path)
+    image = SurveyImage(path, 8000, 8000, np.zeros((0, 4)), np.zeros(0, int))
+    with pytest.raises(InputError, match="more than 50 million pixels"):
+        image.read()

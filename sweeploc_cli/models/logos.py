@@ -5,6 +5,7 @@ Rendering happens at run time and is cached per process; no logo image is commit
 
 from __future__ import annotations
 
+import warnings
 from functools import lru_cache
 from pathlib import Path
 
@@ -19,8 +20,42 @@ def brand_icon(slug: str):
     return simple_icons_pack.get_icon(slug)
 
 
+# Pixels an image read from a site pack or survey may have: a phone photo is 12-50 MP. A
+# 20000x20000 PNG of 1.1 MB would take 2.4 GB to decode (issue 12, finding 7).
+MAX_IMAGE_PIXELS = 50_000_000
+
+
+def image_size(path: Path) -> tuple[int, int] | None:
+    """(width, height) from the file's header, without decoding it; None if not an image.
+
+    Pillow reads the header only (OpenCV has no header-only read); its own bomb check would
+    warn on stderr or raise for huge sizes, so both count as "too big" here.
+    """
+    from PIL import Image
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", Image.DecompressionBombWarning)
+            with Image.open(path) as image:
+                return image.size
+    except (Image.DecompressionBombWarning, Image.DecompressionBombError):
+        return (MAX_IMAGE_PIXELS + 1, 1)
+    except (OSError, ValueError, SyntaxError):  # not an image Pillow knows
+        return None
+
+
+def too_many_pixels(path: Path) -> str | None:
+    """Why the image at `path` is too big to read, or None."""
+    size = image_size(path)
+    if size is not None and size[0] * size[1] > MAX_IMAGE_PIXELS:
+        return f"image {path} has more than {MAX_IMAGE_PIXELS / 1e6:g} million pixels"
+    return None
+
+
 def image_readable(path: Path) -> bool:
-    return path.is_file() and cv2.imread(str(path), cv2.IMREAD_UNCHANGED) is not None
+    if not path.is_file() or too_many_pixels(path):
+        return False
+    return cv2.imread(str(path), cv2.IMREAD_UNCHANGED) is not None
 
 
 def hex_to_bgr(color: str) -> tuple[int, int, int]:
@@ -54,6 +89,9 @@ def render_logo(logo, size_px: int) -> np.ndarray:
 
 @lru_cache(maxsize=128)
 def _image_logo(path: str, size_px: int):
+    too_big = too_many_pixels(Path(path))
+    if too_big:
+        raise OSError(too_big)
     img = cv2.imread(path, cv2.IMREAD_UNCHANGED)
     if img is None:
         raise OSError(f"cannot read logo image {path}")

@@ -468,8 +468,12 @@ class _SiteParser:
                 self.problem(f"{where}.path", f"{rel!r} is outside the site folder")
                 return None
             path = (self.folder / rel).resolve()
-            from sweeploc_cli.models.logos import image_readable
+            from sweeploc_cli.models.logos import MAX_IMAGE_PIXELS, image_readable, too_many_pixels
 
+            too_big = too_many_pixels(path) if path.is_file() else None
+            if too_big:
+                self.problem(f"{where}.path", f"{rel!r}: more than {MAX_IMAGE_PIXELS:,} pixels")
+                return None
             if not image_readable(path):
                 self.problem(f"{where}.path", f"cannot read image {rel!r}")
                 return None

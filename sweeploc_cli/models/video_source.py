@@ -32,6 +32,9 @@ class VideoInfo:
         return np.asarray(index) / self.fps
 
 
+MAX_FRAME_PIXELS = 50_000_000  # 8K video is 33 MP; beyond this a frame is an attack or a mistake
+
+
 class VideoSource:
     """A video file OpenCV can read (mp4, mov, avi, mkv)."""
 
@@ -43,6 +46,14 @@ class VideoSource:
             raise InputError(f"video {self.path} does not exist")
         capture = cv2.VideoCapture(str(self.path))
         try:
+            declared = capture.get(cv2.CAP_PROP_FRAME_WIDTH) * capture.get(
+                cv2.CAP_PROP_FRAME_HEIGHT
+            )
+            if declared > MAX_FRAME_PIXELS:  # before the first frame is decoded
+                raise InputError(
+                    f"video {self.path} has frames of more than {MAX_FRAME_PIXELS / 1e6:g} "
+                    "million pixels; an 8K phone video has 33"
+                )
             ok, frame = capture.read() if capture.isOpened() else (False, None)
             if not ok or frame is None:
                 raise InputError(f"video {self.path} cannot be read (not a video OpenCV decodes)")

@@ -30,6 +30,11 @@ class SurveyImage:
     viewpoint: dict | None = None  # the surveyed camera pose, if recorded
 
     def read(self) -> np.ndarray:
+        from sweeploc_cli.models.logos import too_many_pixels
+
+        too_big = too_many_pixels(self.path)
+        if too_big:
+            raise InputError(f"survey photo: {too_big}")
         image = cv2.imread(str(self.path), cv2.IMREAD_COLOR)
         if image is None:
             raise InputError(f"survey photo {self.path} cannot be read as an image")

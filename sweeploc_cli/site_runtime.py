@@ -16,7 +16,7 @@ from sweeploc_cli.core.context import Prior, Resources, StageContext
 from sweeploc_cli.core.files import ensure_writable_dir, write_json_atomic
 from sweeploc_cli.core.pipeline import RunResult, check_stage_inputs, run_pipeline
 from sweeploc_cli.core.registry import StageRegistry, stage_registry
-from sweeploc_cli.core.selection import Selection, resolve_selection
+from sweeploc_cli.core.selection import Selection, check_forced_kinds, resolve_selection
 from sweeploc_cli.core.stage import KINDS, Artifact
 from sweeploc_cli.core.workspace import Workspace
 from sweeploc_cli.errors import InputError
@@ -176,14 +176,12 @@ class Site:
         prior: Prior | tuple[float, float, float] | None = None,
         hfov_deg: float | None = None,
     ) -> Query:
-        if prior is not None and not isinstance(prior, Prior):
-            prior = Prior(*(float(v) for v in prior))
         return Query(
             self.folder,
             Path(video) if video is not None else None,
             Path(compass) if compass is not None else None,
             float(compass_offset_s),
-            prior,
+            as_prior(prior),
             hfov_deg,
         )
 
@@ -233,8 +231,7 @@ class Site:
         """filter and locate alone on given observations (`stagekit.observations`)."""
         kinds = ("filter", "locate")
         selection = self.selection(stages, settings, kinds=kinds)
-        if prior is not None and not isinstance(prior, Prior):
-            prior = Prior(*(float(v) for v in prior))
+        prior = as_prior(prior)
         ctx = StageContext(site=self.model, build=self.build, prior=prior)
         ctx.resources = self.resources
         if prior is not None:
@@ -288,10 +285,7 @@ class Site:
         """The stages' artifacts and records (`run` without the location on top); `kinds`
         need not end with locate (`run-stage --only`)."""
         kinds = tuple(kinds)
-        for kind in force:
-            if kind not in KINDS:
-                choices = ", ".join(KINDS)
-                raise InputError(f"--force {kind}: unknown stage kind; choose from {choices}")
+        check_forced_kinds(force)
         return run_pipeline(
             ctx, selection, workspace, self.registry, kinds, force, require_cached, upstream,
             progress,
@@ -304,6 +298,13 @@ class Site:
 
         ctx = StageContext(site=self.model, build=self.build, video_path=location.video)
         plot_location(ctx, location.artifacts, location.as_dict(), Path(path))
+
+
+def as_prior(prior: Prior | tuple[float, float, float] | None) -> Prior | None:
+    """A `Prior` from (x, y, radius_m), as the API accepts it."""
+    if prior is None or isinstance(prior, Prior):
+        return prior
+    return Prior(*(float(v) for v in prior))
 
 
 def open_site(path: PathLike, registry: StageRegistry | None = None) -> Site:

@@ -167,12 +167,10 @@ def locate_cmd(
 ) -> None:
     """Localize one sweep: VIDEO plus its COMPASS log on the floor plan of SITE."""
     from sweeploc_cli.core.registry import stage_registry
-    from sweeploc_cli.core.selection import resolve_selection
+    from sweeploc_cli.core.selection import check_forced_kinds, resolve_selection
     from sweeploc_cli.core.stage import KINDS
 
-    for kind in force:
-        if kind not in KINDS:
-            raise InputError(f"--force {kind}: unknown stage kind; choose from {', '.join(KINDS)}")
+    check_forced_kinds(force)
     registry = stage_registry()
     resolve_selection(registry, dict(choices), group_settings(settings))  # fail fast
     if build:

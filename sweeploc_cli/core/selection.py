@@ -66,6 +66,13 @@ def resolve_selection(
     return Selection(names, confs)
 
 
+def check_forced_kinds(kinds: Iterable[str]) -> None:
+    """--force KIND names stage kinds; anything else is a usage error listing them."""
+    for kind in kinds:
+        if kind not in KINDS:
+            raise InputError(f"--force {kind}: unknown stage kind; choose from {', '.join(KINDS)}")
+
+
 def checked_setting(cls: type[Stage], key: str, value: Any) -> Any:
     """The value of a --set, checked against the stage's declared setting (type and range)."""
     where = f"--set {cls.kind}.{key}"

@@ -53,9 +53,8 @@ def too_many_pixels(path: Path) -> str | None:
 
 
 def image_readable(path: Path) -> bool:
-    if not path.is_file() or too_many_pixels(path):
-        return False
-    return cv2.imread(str(path), cv2.IMREAD_UNCHANGED) is not None
+    """Whether OpenCV decodes the file; check `too_many_pixels` first (this decodes it)."""
+    return path.is_file() and cv2.imread(str(path), cv2.IMREAD_UNCHANGED) is not None
 
 
 def hex_to_bgr(color: str) -> tuple[int, int, int]:

@@ -249,6 +249,25 @@ def test_malformed_truth_is_a_query_problem_not_a_crash(dataset, tmp_path):
     assert queries[2].id == "q000" and "listed twice" in queries[2].problem
 
 
+def test_an_id_listed_twice_is_counted_once(dataset, built_tiny_site, tmp_path):
+    """Issue 12, finding 6: the second entry fails, the first still counts as evaluated."""
+    data = _copy(dataset, tmp_path / "in")
+    index = json.loads((data / "dataset.json").read_text())
+    index["queries"] = [index["queries"][0], dict(index["queries"][0])]
+    (data / "dataset.json").write_text(json.dumps(index))
+    report_dir = tmp_path / "report"
+    result = run_cli(
+        "eval", data, "--site", built_tiny_site, *ORACLE, "--jobs", "1", "--report", report_dir,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    assert "1 evaluated" in result.stderr and "-1" not in result.stderr
+    report = json.loads((report_dir / "report.json").read_text())
+    assert report["dataset"] == {**report["dataset"], "queries_listed": 2, "queries_evaluated": 1}
+    [failed] = report["failed_queries"]
+    assert "listed twice" in failed["reason"]
+    assert report["variants"]["default"]["queries"] == 1
+
+
 def test_query_ids_and_paths_never_reach_outside_their_folders(dataset, built_tiny_site, tmp_path):
     """Issue 12, findings 2 and 12: an id like ../../evil names files inside the report; a
     query path that leaves the data set folder is refused for that query only."""

@@ -27,10 +27,12 @@ def build_report(
 ) -> dict:
     """report.json's content from the per-query rows of every variant."""
     failed = [{"id": q.id, "reason": q.problem} for q in dataset.queries if q.problem]
+    broken = 0  # queries that ran but no variant could evaluate: the query itself is broken
     for qid, rows in results.items():
         errors = {row.get("error") for row in rows.values()}
-        if rows and None not in errors:  # no variant could run it: the query itself is broken
+        if rows and None not in errors:
             failed.append({"id": qid, "reason": sorted(errors)[0]})
+            broken += 1
     summary = {}
     for variant in variants:
         rows = [r[variant.name] for r in results.values() if variant.name in r]
@@ -51,7 +53,9 @@ def build_report(
             "name": dataset.name,
             "path": str(Path(dataset.root).resolve()),
             "queries_listed": len(dataset.queries),
-            "queries_evaluated": len(results) - sum(1 for f in failed if f["id"] in results),
+            # counted from the rows, not the failures: an id listed twice fails its second
+            # entry while its first still ran
+            "queries_evaluated": len(results) - broken,
         },
         "site": {"name": site.name, "path": str(Path(site.folder).resolve())},
         "wall_s": round(wall_s, 2),

@@ -96,6 +96,9 @@ class SextantFilter(Stage):
     def _database_overrides(self) -> dict:
         return {key: self.conf[key] for key in DATABASE_SETTINGS}
 
+    def reads_clip_truth(self) -> bool:
+        return self._confirm() == "truth" and self.conf["truth"] is None
+
     def _confirm(self) -> str:
         if self.conf["confirm"] not in ("truth", "top1"):
             raise InputError("filter.confirm must be 'truth' or 'top1'")

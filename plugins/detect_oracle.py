@@ -68,6 +68,9 @@ class OracleDetector(Stage):
         Setting("seed", 0, range=">=0"),
     )
 
+    def reads_clip_truth(self) -> bool:
+        return self.conf["truth"] is None  # a configured truth.json is not the data set's
+
     def truth_path(self, ctx) -> Path:
         if self.conf["truth"] is not None:
             if not isinstance(self.conf["truth"], str) or not self.conf["truth"]:

@@ -268,6 +268,35 @@ def test_an_id_listed_twice_is_counted_once(dataset, built_tiny_site, tmp_path):
     assert report["variants"]["default"]["queries"] == 1
 
 
+def test_truth_readers_are_skipped_once_on_a_hand_recorded_data_set(
+    dataset, sift_tiny_site, tmp_path
+):
+    """Issue 12, finding 14: truths with positions only (as a person records them) cannot
+    feed detect=oracle or Sextant's confirm=truth: each such variant is skipped once with the
+    reason, not failed on every query; the others run."""
+    data = _copy(dataset, tmp_path / "in")
+    for truth in data.glob("*/truth.json"):
+        position = json.loads(truth.read_text())["position_xy_m"]
+        truth.write_text(json.dumps({"position_xy_m": position}))
+    report_dir = tmp_path / "report"
+    result = run_cli(
+        "eval", data, "--site", sift_tiny_site, "--jobs", "1", "--report", report_dir,
+        "--variant", "sextant:filter=sextant,locate=sextant",
+        "--variant", "oracle:detect=oracle,track=iou",
+        "--variant", 'top1:filter=sextant,locate=sextant,filter.confirm="top1"',
+        "--variant", "sift:detect=sift",
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    report = json.loads((report_dir / "report.json").read_text())
+    skipped = {entry["spec"].split(":")[0]: entry["reason"] for entry in report["skipped_variants"]}
+    assert set(skipped) == {"sextant", "oracle"}
+    assert all("positions only" in reason for reason in skipped.values())
+    assert report["failed_queries"] == []
+    assert set(report["variants"]) == {"top1", "sift"}
+    assert all(v["queries"] == 2 for v in report["variants"].values())
+    assert result.stderr.count("positions only") == 2
+
+
 def test_query_ids_and_paths_never_reach_outside_their_folders(dataset, built_tiny_site, tmp_path):
     """Issue 12, findings 2 and 12: an id like ../../evil names files inside the report; a
     query path that leaves the data set folder is refused for that query only."""

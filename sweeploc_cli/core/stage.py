@@ -83,6 +83,12 @@ class Stage:
         """
         return {}
 
+    def reads_clip_truth(self) -> bool:
+        """True when `run` reads the simulator's truth.json beside the video (detect=oracle, a
+        baseline's stand-in for a user): `eval` skips such a variant once, with the reason,
+        on a data set whose truths hold positions only."""
+        return False
+
     def prepare(self, ctx: StageContext) -> None:
         """Build what the stage shares across queries (e.g. an image database) once, before a
         batch such as `eval` starts its workers. `ctx` has the site and its build only."""

@@ -66,6 +66,8 @@ def run_evaluation(
         registry, build, variant_specs, paper, dict(choices or {}), dict(settings or {})
     )
     prepare_stages(registry, loaded, build, selections, skipped, variants)
+    if data.usable and not any(q.truth and q.truth.frames is not None for q in data.usable):
+        skip_clip_truth_readers(registry, selections, skipped, variants)
     if not selections:
         reasons = "; ".join(entry["reason"] for entry in skipped)
         raise InputError("no variant to evaluate" + (f" ({reasons})" if reasons else ""))
@@ -151,6 +153,27 @@ def prepare_stages(registry, site, build, selections, skipped, variants) -> None
             except InputError as exc:
                 spec = next(v.spec() for v in variants if v.name == name)
                 skipped.append({"spec": spec, "reason": f"variant {name}: {exc}"})
+                selections.pop(name)
+                break
+
+
+def skip_clip_truth_readers(registry, selections, skipped, variants) -> None:
+    """A data set recorded by hand has truths with positions only: a variant whose stage
+    reads the simulator's per-frame truth (detect=oracle, Sextant's confirm=truth) would fail
+    on every query, so it is skipped once with the reason instead."""
+    for name, selection in list(selections.items()):
+        for kind in selection.names:
+            try:
+                reads = selection.stage(registry, kind).reads_clip_truth()
+                reason = (
+                    f"{kind}={selection.names[kind]} reads each clip's simulator truth.json "
+                    "with frames, and this data set's truths hold positions only"
+                )
+            except InputError as exc:
+                reads, reason = True, str(exc)
+            if reads:
+                spec = next(v.spec() for v in variants if v.name == name)
+                skipped.append({"spec": spec, "reason": f"variant {name}: {reason}"})
                 selections.pop(name)
                 break
 

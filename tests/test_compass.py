@@ -267,7 +267,8 @@ def test_offset_is_added_to_compass_times(tmp_path):
 
 
 def test_check_covers(tmp_path):
-    track = read_compass(write(tmp_path, "t_s,heading_deg\n0.5,10\n1.0,20\n3.2,30\n"))
+    rows = "".join(f"{t / 10:.1f},{t}\n" for t in range(5, 33))  # 10 Hz, 0.5-3.2 s
+    track = read_compass(write(tmp_path, "t_s,heading_deg\n" + rows))
     with pytest.raises(InputError) as err:
         track.check_covers(0.0, 6.0)
     assert "covers 0.50-3.20 s but the video runs 0.00-6.00 s" in str(err.value)
@@ -277,6 +278,27 @@ def test_check_covers(tmp_path):
     track.check_covers(0.0, 3.2, tolerance_s=0.5)
     with pytest.raises(InputError):
         track.check_covers(0.6, 3.3)
+
+
+def test_readings_too_far_apart_for_a_sweep_are_refused(tmp_path):
+    """Issue 12, finding 13: milliseconds under a seconds header (readings "20 s" apart)
+    used to give a confident fix from a heading interpolated over seconds."""
+    rows = "".join(f"{t},{t / 100:.2f}\n" for t in range(0, 8001, 20))  # ms, 50 Hz
+    track = read_compass(write(tmp_path, "t_s,heading_deg\n" + rows))
+    with pytest.raises(InputError) as err:
+        track.check_covers(0.0, 6.0)
+    message = str(err.value)
+    assert "no reading from 0.00 to 20.00 s" in message and "0.5 s apart" in message
+    # A gap within the video is refused; gaps before or after it do not matter.
+    times = [0.0, 0.3, 0.6, 0.9, 1.5, 1.8, 2.1, 2.4, 5.0]
+    track = CompassTrack(times, np.arange(len(times)) * 10.0)
+    track.check_covers(0.3, 0.9)
+    track.check_covers(1.5, 2.4)
+    track.check_covers(1.6, 2.3)
+    with pytest.raises(InputError, match="from 0.90 to 1.50 s"):
+        track.check_covers(0.0, 2.4)
+    with pytest.raises(InputError, match="from 2.40 to 5.00 s"):
+        track.check_covers(2.0, 5.0)
 
 
 def test_digest_follows_content():

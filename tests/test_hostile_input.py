@@ -163,6 +163,23 @@ def test_a_folder_given_as_the_video_says_so(built_tiny_site, tiny_clip, tmp_pat
     assert "is a folder, not a video file" in one_error_line(result)
 
 
+def test_a_compass_log_in_milliseconds_is_refused(built_tiny_site, tiny_clip, tmp_path):
+    """Finding 13: times in ms under `t_s` spread 3 s of readings over 3,000 "s"."""
+    lines = (tiny_clip / "compass.csv").read_text().splitlines()
+    rows = [line.split(",") for line in lines[1:]]
+    ms = "".join(f"{float(t) * 1000:.0f},{h}\n" for t, h in rows)
+    log = tmp_path / "ms.csv"
+    log.write_text(lines[0] + "\n" + ms)
+    out = tmp_path / "run"
+    result = run_cli(
+        "locate", tiny_clip / "video.mp4", log, "--site", built_tiny_site, "--work", out
+    )
+    assert result.returncode == 2
+    line = one_error_line(result)
+    assert "ms.csv" in line and "0.5 s apart" in line
+    assert not out.exists()
+
+
 def test_triangulate_without_observations_does_not_blame_a_video(built_tiny_site, tmp_path):
     obs = tmp_path / "obs.json"
     obs.write_text(json.dumps({"observations": []}))

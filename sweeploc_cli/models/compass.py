@@ -30,6 +30,12 @@ DEFAULT_SMOOTH_S = 0.2
 # How far the log may fall short of the video at either end before `check_covers` complains:
 # about one compass interval plus a frame, the slack of a log and video started together.
 DEFAULT_COVER_TOLERANCE_S = 0.05
+# The largest gap between readings a sweep can rest on. Phones log the heading at 10-100 Hz
+# (Sensor Logger up to 100, a browser's deviceorientation about 60, the simulator 50); over a
+# gap the heading is interpolated, and a hand sweep (about 45 deg/s, speeding up and slowing
+# down) turns some 20 deg in 0.5 s. Wider gaps mean a broken log, such as milliseconds
+# written under a seconds header (readings "20 s" apart).
+MAX_READING_GAP_S = 0.5
 # A camera axis this close to vertical has no useful horizontal direction (orientation format).
 _MIN_HORIZONTAL = math.sin(math.radians(10.0))
 
@@ -321,12 +327,26 @@ class CompassTrack:
     def check_covers(
         self, t_start: float, t_end: float, tolerance_s: float = DEFAULT_COVER_TOLERANCE_S
     ) -> None:
-        """Raise InputError unless the log spans [t_start, t_end] (video times) within tolerance."""
+        """Raise InputError unless the log spans [t_start, t_end] (video times) within
+        tolerance, with readings at most MAX_READING_GAP_S apart over that span."""
         t0, t1 = self.coverage()
         if t0 > t_start + tolerance_s or t1 < t_end - tolerance_s:
             raise InputError(
                 f"compass log {self.name} covers {t0:.2f}-{t1:.2f} s but the video runs "
                 f"{t_start:.2f}-{t_end:.2f} s (align them with --compass-offset-s)"
+            )
+        # The readings that bracket the video: the last at or before its start to the first
+        # at or after its end.
+        first = max(int(np.searchsorted(self.t_s, t_start, side="right")) - 1, 0)
+        last = min(int(np.searchsorted(self.t_s, t_end, side="left")), len(self.t_s) - 1)
+        gaps = np.diff(self.t_s[first : last + 1])
+        if gaps.size and gaps.max() > MAX_READING_GAP_S:
+            at = first + int(gaps.argmax())
+            raise InputError(
+                f"compass log {self.name} has no reading from {self.t_s[at]:.2f} to "
+                f"{self.t_s[at + 1]:.2f} s of the video ({gaps.max():.2f} s); a sweep needs "
+                f"readings at most {MAX_READING_GAP_S:g} s apart (times in milliseconds "
+                "under a seconds header?)"
             )
 
     def heading_at(self, t, smooth_s: float = DEFAULT_SMOOTH_S) -> np.ndarray:

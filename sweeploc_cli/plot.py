@@ -17,7 +17,7 @@ import numpy as np
 from shapely.geometry import LineString, box
 
 from sweeploc_cli.errors import InputError
-from sweeploc_cli.json_reader import parse_json
+from sweeploc_cli.json_reader import read_json_file
 
 log = logging.getLogger(__name__)
 
@@ -105,7 +105,7 @@ def _read_truth(video_path) -> np.ndarray | None:
     if not truth_path.is_file():
         return None
     try:
-        raw = parse_json(truth_path.read_text(encoding="utf-8"))
+        raw = read_json_file(truth_path)
     except (OSError, ValueError) as exc:
         # The truth only decorates the plot; a broken one must not cost the user the image.
         log.warning("plot: ignoring unreadable %s (%s)", truth_path, exc)

@@ -180,6 +180,84 @@ def test_a_compass_log_in_milliseconds_is_refused(built_tiny_site, tiny_clip, tm
     assert not out.exists()
 
 
+def test_compass_logs_that_never_end_or_are_too_large_are_refused(tmp_path):
+    import os
+
+    from sweeploc_cli.errors import InputError
+    from sweeploc_cli.models.compass import MAX_COMPASS_BYTES, read_compass
+
+    fifo = tmp_path / "fifo.csv"
+    os.mkfifo(fifo)
+    with pytest.raises(InputError, match="fifo.csv is not a regular file"):
+        read_compass(fifo)
+    big = tmp_path / "big.csv"
+    with big.open("wb") as fh:  # sparse: no disk used
+        fh.write(b"t_s,heading_deg\n0,1\n")
+        fh.truncate(MAX_COMPASS_BYTES + 1)
+    with pytest.raises(InputError, match="compass logs are read up to 64 MB"):
+        read_compass(big)
+
+
+def test_json_files_over_the_limit_or_endless_are_refused(tmp_path):
+    import os
+
+    from sweeploc_cli.json_reader import MAX_JSON_BYTES, JsonFileError, read_json_file
+
+    big = tmp_path / "site.json"
+    with big.open("wb") as fh:
+        fh.write(b"{}")
+        fh.truncate(MAX_JSON_BYTES + 1)
+    with pytest.raises(JsonFileError, match="over 32 MB"):
+        read_json_file(big)
+    result = run_cli("validate-site", tmp_path)
+    assert result.returncode == 2
+    assert "over 32 MB, the limit of a JSON input" in one_error_line(result)
+    with pytest.raises(JsonFileError, match="not a regular file"):
+        read_json_file("/dev/zero")
+    fifo = tmp_path / "obs.json"
+    os.mkfifo(fifo)  # opening it would wait for a writer forever
+    with pytest.raises(JsonFileError, match="not a regular file"):
+        read_json_file(fifo)
+    big.unlink()
+    (tmp_path / "site.json").symlink_to("/dev/zero")
+    assert "not a regular file" in one_error_line(run_cli("validate-site", tmp_path))
+
+
+def _mjpeg(path, size, frames, fps):
+    import cv2
+    import numpy as np
+
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), fps, size)
+    frame = np.zeros((size[1], size[0], 3), np.uint8)
+    for _ in range(frames):
+        writer.write(frame)
+    writer.release()
+    return path
+
+
+@pytest.mark.parametrize(
+    ("size", "frames", "fps", "expected"),
+    [
+        ((10240, 5120), 2, 30, "more than 50 million pixels"),  # 52 MP, a 0.8 MB file
+        ((16, 16), 7201, 60, "7201 frames over 120 s"),
+        ((32, 32), 3, 0.01, "3 frames over 300 s"),
+    ],
+    ids=["frame-pixels", "frame-count", "duration"],
+)
+def test_a_video_over_the_limits_is_refused_before_decoding(
+    size, frames, fps, expected, built_tiny_site, tiny_clip, tmp_path
+):
+    video = _mjpeg(tmp_path / "clip.avi", size, frames, fps)
+    work = tmp_path / "run"
+    result = run_cli(
+        "locate", video, tiny_clip / "compass.csv", "--site", built_tiny_site, "--work", work
+    )
+    assert result.returncode == 2
+    line = one_error_line(result)
+    assert "clip.avi" in line and expected in line
+    assert not work.exists()
+
+
 def test_triangulate_without_observations_does_not_blame_a_video(built_tiny_site, tmp_path):
     obs = tmp_path / "obs.json"
     obs.write_text(json.dumps({"observations": []}))

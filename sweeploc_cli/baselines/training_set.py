@@ -8,12 +8,12 @@ benchmark selection.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 
 from sweeploc_cli.baselines.features import Features, crop_features, sift_features
+from sweeploc_cli.json_reader import read_json_file
 
 SELECTION_NEIGHBOURS = 16  # k-NN per descriptor when scoring photos against each other
 
@@ -28,7 +28,7 @@ def no_viewpoints_message(survey_folder) -> str:
 def survey_has_viewpoints(survey_folder) -> bool:
     """Whether every photo of the survey's annotations.json records its viewpoint."""
     try:
-        coco = json.loads((Path(survey_folder) / "annotations.json").read_text())
+        coco = read_json_file(Path(survey_folder) / "annotations.json")
         return all(viewpoint_xy(entry.get("viewpoint")) for entry in coco["images"])
     except (OSError, ValueError, KeyError, TypeError):
         return False
@@ -122,7 +122,7 @@ def stack_arrays(photos, features, landmarks, site, survey_folder: Path) -> dict
 
 def _coco_ids(survey_folder) -> dict[str, int]:
     """{file_name: COCO image id} (SurveyData keeps the photos but not their ids)."""
-    coco = json.loads((Path(survey_folder) / "annotations.json").read_text())
+    coco = read_json_file(Path(survey_folder) / "annotations.json")
     return {str(entry["file_name"]): int(entry["id"]) for entry in coco["images"]}
 
 

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from sweeploc_cli.errors import InputError
-from sweeploc_cli.json_reader import parse_json
+from sweeploc_cli.json_reader import read_json_file
 from sweeploc_cli.paths import inside, safe_file_name
 
 SCHEMA = "sweeploc.dataset"
@@ -64,6 +64,19 @@ class DatasetQuery:
     truth: Truth | None = None
     problem: str | None = None
 
+    def has_clip_truth(self) -> bool:
+        """Whether a simulator truth.json with frames lies beside the video, where
+        detect=oracle and Sextant's simulated user read it (the data set's `truth` entry may
+        name another file, such as a position only)."""
+        beside = self.video.parent / "truth.json"
+        if beside == self.truth_path:
+            return self.truth is not None and self.truth.frames is not None
+        try:
+            raw = read_json_file(beside)
+        except (OSError, ValueError):
+            return False
+        return isinstance(raw, dict) and isinstance(raw.get("frames"), list)
+
 
 @dataclass
 class Dataset:
@@ -91,7 +104,7 @@ def load_dataset(root: Path, site=None, limit: int | None = None) -> Dataset:
             f"{index} is missing: a data set lists its queries there (see `sweeploc make-dataset`)"
         )
     try:
-        raw = parse_json(index.read_text())
+        raw = read_json_file(index)
     except (OSError, UnicodeDecodeError, ValueError) as exc:
         raise InputError(f"{index} is not readable JSON ({exc})") from None
     if not isinstance(raw, dict) or raw.get("schema") != SCHEMA:
@@ -140,7 +153,7 @@ def _check_query(query: DatasetQuery, site) -> str | None:
     if not query.truth_path.is_file():
         return f"truth {query.truth_path.name} is missing"
     try:
-        query.truth = Truth.from_dict(parse_json(query.truth_path.read_text()))
+        query.truth = Truth.from_dict(read_json_file(query.truth_path))
     except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError, AttributeError) as exc:
         return f"truth {query.truth_path.name} is unusable: {exc}"
     if site is not None:

@@ -66,7 +66,7 @@ def run_evaluation(
         registry, build, variant_specs, paper, dict(choices or {}), dict(settings or {})
     )
     prepare_stages(registry, loaded, build, selections, skipped, variants)
-    if data.usable and not any(q.truth and q.truth.frames is not None for q in data.usable):
+    if data.usable and not any(q.has_clip_truth() for q in data.usable):
         skip_clip_truth_readers(registry, selections, skipped, variants)
     if not selections:
         reasons = "; ".join(entry["reason"] for entry in skipped)

@@ -6,13 +6,13 @@ from __future__ import annotations
 from pathlib import Path
 
 from sweeploc_cli.errors import InputError
-from sweeploc_cli.json_reader import parse_json
+from sweeploc_cli.json_reader import read_json_file
 
 
 def read_clip_truth(path: Path, frame_count: int | None, who: str) -> dict:
     """truth.json with per-frame boxes; `who` names the stage in the error, e.g. detect=oracle."""
     try:
-        truth = parse_json(Path(path).read_text())
+        truth = read_json_file(path)
     except (OSError, ValueError) as exc:
         raise InputError(f"{who}: cannot read {path}: {exc}") from None
     if (

@@ -18,7 +18,7 @@ from shapely.geometry import Point, Polygon
 from shapely.validation import explain_validity
 
 from sweeploc_cli.errors import SiteError
-from sweeploc_cli.json_reader import parse_json
+from sweeploc_cli.json_reader import JsonFileError, read_json_file
 from sweeploc_cli.paths import inside
 
 SCHEMA = "sweeploc.site"
@@ -188,9 +188,11 @@ def check_site(path: str | Path) -> tuple[Site | None, list[str]]:
     if not json_path.exists():
         raise SiteError(json_path, ["no such site pack (expected a folder with site.json)"])
     try:
-        raw = parse_json(json_path.read_text(encoding="utf-8"))
+        raw = read_json_file(json_path)
     except (OSError, UnicodeDecodeError) as exc:
         raise SiteError(json_path, [f"cannot read: {exc}"]) from None
+    except JsonFileError as exc:
+        raise SiteError(json_path, [str(exc)]) from None
     except ValueError as exc:  # JSONDecodeError or JsonNestingError
         raise SiteError(json_path, [f"not valid JSON: {exc}"]) from None
     if not isinstance(raw, dict):

@@ -33,6 +33,9 @@ class VideoInfo:
 
 
 MAX_FRAME_PIXELS = 50_000_000  # 8K video is 33 MP; beyond this a frame is an attack or a mistake
+# A sweep lasts 6-8 s; a query clip is read up to 2 minutes, at most 7,200 frames (60 fps).
+MAX_CLIP_S = 120.0
+MAX_CLIP_FRAMES = 7200
 
 
 class VideoSource:
@@ -65,6 +68,11 @@ class VideoSource:
             raise InputError(f"video {self.path} has no frame rate in its container")
         if count <= 0:
             raise InputError(f"video {self.path} has no frames")
+        if count > MAX_CLIP_FRAMES or count / fps > MAX_CLIP_S:
+            raise InputError(
+                f"video {self.path} has {count} frames over {count / fps:.0f} s; a query clip "
+                f"is read up to {MAX_CLIP_S:g} s and {MAX_CLIP_FRAMES:,} frames (a sweep is 6-8 s)"
+            )
         height, width = frame.shape[:2]
         # Frames are shrunk to the working size as they are read; info describes what stages see.
         self.scale = min(1.0, max_side_px / max(width, height)) if max_side_px else 1.0
@@ -84,10 +92,15 @@ class VideoSource:
             capture = cv2.VideoCapture(str(self.path))
             times = []
             try:
-                while capture.grab():
+                while len(times) <= MAX_CLIP_FRAMES and capture.grab():  # a header can lie
                     times.append(capture.get(cv2.CAP_PROP_POS_MSEC) / 1000.0)
             finally:
                 capture.release()
+            if len(times) > MAX_CLIP_FRAMES:
+                raise InputError(
+                    f"video {self.path} has more than {MAX_CLIP_FRAMES:,} frames although its "
+                    f"header says {self.info.frame_count}; a query clip is read up to that"
+                )
             times = np.asarray(times, float)
             header = self.info.frame_count
             if len(times) < header - max(2, header // 50):

@@ -15,7 +15,7 @@ import numpy as np
 
 from sweeploc_cli.core.stage import Artifact
 from sweeploc_cli.errors import InputError
-from sweeploc_cli.json_reader import parse_json
+from sweeploc_cli.json_reader import JsonFileError, read_json_file
 
 # A plain landmark id is trusted this much; the rest is spread so the HMM can still object.
 HARD_ID_PROBABILITY = 0.95
@@ -23,9 +23,11 @@ HARD_ID_PROBABILITY = 0.95
 
 def read_observations(path: Path, landmark_ids: list[str]) -> Artifact:
     try:
-        raw = parse_json(Path(path).read_text(encoding="utf-8-sig"))
+        raw = read_json_file(path, encoding="utf-8-sig")
     except OSError as exc:
         raise InputError(f"cannot read {path}: {exc.strerror or exc}") from None
+    except JsonFileError as exc:
+        raise InputError(f"{path} {exc}") from None
     except ValueError as exc:
         raise InputError(f"{path} is not valid JSON: {exc}") from None
     items = raw.get("observations") if isinstance(raw, dict) else None

@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 
 from sweeploc_cli.errors import InputError
-from sweeploc_cli.json_reader import parse_json
+from sweeploc_cli.json_reader import parse_json, read_json_bytes
 
 
 @dataclass
@@ -54,7 +54,7 @@ class SurveyData:
         folder = Path(folder)
         path = folder / "annotations.json"
         try:
-            raw = path.read_bytes()
+            raw = read_json_bytes(path)
             coco = parse_json(raw)
         except FileNotFoundError:
             raise InputError(f"survey {folder} has no annotations.json") from None

@@ -283,6 +283,32 @@ def test_coordinates_of_1e300_are_one_problem_each_without_warnings(tmp_path):
     assert "Warning" not in result.stderr and "overflow" not in result.stderr
 
 
+def test_too_many_observations_are_one_line(built_tiny_site, tmp_path):
+    obs = tmp_path / "obs.json"
+    landmark = json.loads((built_tiny_site / "site.json").read_text())["landmarks"][0]["id"]
+    items = [{"landmark": landmark, "bearing_deg": 1.0}] * 501
+    obs.write_text(json.dumps({"observations": items}))
+    result = run_cli("triangulate", obs, "--site", built_tiny_site)
+    assert result.returncode == 2
+    assert "has 501 observations; at most 500" in one_error_line(result)
+
+
+def test_a_site_too_large_to_build_is_one_problem_per_section(tmp_path):
+    from helpers import write_site
+
+    raw = json.loads((TINY_SITE / "site.json").read_text())
+    raw["landmarks"] = raw["landmarks"] * 700  # 2,800 entries, also 2,000+ duplicate ids
+    raw["boundary"] = [[0, 0], *([[5, 5]] * 20_000), [10, 0]]
+    raw["accessible_area"] = [raw["boundary"][:3]] * 1001
+    site = write_site(tmp_path / "big", raw)
+    result = run_cli("validate-site", site, "--json")
+    assert result.returncode == 1
+    problems = json.loads(result.stdout)["problems"]
+    assert "landmarks: has 2,800 entries; a site is read up to 2,000" in problems
+    assert "boundary: has 20,002 points; at most 10,000" in problems
+    assert "accessible_area: has 1,001 polygons; at most 1,000" in problems
+
+
 @pytest.mark.parametrize("logo_path", ["../outside.png", "/etc/hostname", "sub/../../outside.png"])
 def test_a_logo_path_outside_the_site_folder_is_refused(logo_path, tmp_path):
     """Issue 12, finding 12: a logo path ../../outside.png validated."""

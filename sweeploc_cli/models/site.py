@@ -42,6 +42,15 @@ _COLOR = re.compile(r"^#[0-9A-Fa-f]{6}$")
 # Local metres: a venue spans at most a few km. Beyond this a number is a unit mistake (or an
 # attack), and shapely's arithmetic overflows on values like 1e300.
 MAX_COORDINATE_M = 1e6
+# How much of a site is read: an airport has about 500 landmarks and build-site's tables grow
+# with the square of the count; a floor plan's polygons have hundreds of corners, not 10,000s.
+MAX_ITEMS = {
+    "landmarks": 2000,
+    "obstacles": 10_000,
+    "magnetic_zones": 1000,
+    "accessible_area": 1000,
+}
+MAX_POLYGON_POINTS = 10_000
 
 
 @dataclass(frozen=True)
@@ -252,6 +261,9 @@ class _SiteParser:
         if not isinstance(value, list) or len(value) < 3:
             self.problem(where, "must be a list of at least 3 [x, y] points")
             return None
+        if len(value) > MAX_POLYGON_POINTS:
+            self.problem(where, f"has {len(value):,} points; at most {MAX_POLYGON_POINTS:,}")
+            return None
         points = [self.point(p, f"{where}[{i}]") for i, p in enumerate(value)]
         if any(p is None for p in points):
             return None
@@ -283,6 +295,11 @@ class _SiteParser:
         if not isinstance(value, list):
             self.problem(key, "must be a list")
             return []
+        if len(value) > MAX_ITEMS[key]:
+            self.problem(
+                key, f"has {len(value):,} entries; a site is read up to {MAX_ITEMS[key]:,}"
+            )
+            return value[: MAX_ITEMS[key]]  # the rest is still checked, in bounded time
         return value
 
     # -- sections ----------------------------------------------------------------------
@@ -369,6 +386,9 @@ class _SiteParser:
             return None
         if not isinstance(value, list) or not value:
             self.problem("accessible_area", "must be null or a non-empty list of polygons")
+            return None
+        if len(value) > MAX_ITEMS["accessible_area"]:
+            self.problem("accessible_area", f"has {len(value):,} polygons; at most 1,000")
             return None
         polys = [self.polygon(ring, f"accessible_area[{i}]") for i, ring in enumerate(value)]
         polys = [p for p in polys if p is not None]

@@ -19,6 +19,8 @@ from sweeploc_cli.json_reader import JsonFileError, read_json_file
 
 # A plain landmark id is trusted this much; the rest is spread so the HMM can still object.
 HARD_ID_PROBABILITY = 0.95
+# A sweep meets tens of landmarks; the HMM's work grows with observations x landmarks^2.
+MAX_OBSERVATIONS = 500
 
 
 def read_observations(path: Path, landmark_ids: list[str]) -> Artifact:
@@ -33,6 +35,11 @@ def read_observations(path: Path, landmark_ids: list[str]) -> Artifact:
     items = raw.get("observations") if isinstance(raw, dict) else None
     if not isinstance(items, list):
         raise InputError(f'{path}: expected an object with an "observations" list')
+    if len(items) > MAX_OBSERVATIONS:
+        raise InputError(
+            f"{path} has {len(items):,} observations; at most {MAX_OBSERVATIONS} (a sweep meets "
+            "tens of landmarks)"
+        )
     column = {lm: k for k, lm in enumerate(landmark_ids)}
     rows, etas = [], []
     for n, item in enumerate(items):

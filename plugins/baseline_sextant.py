@@ -37,7 +37,9 @@ class SextantFilter(Stage):
     uses = ("video", "site")
     preference = NEVER_DEFAULT
     settings = (
-        Setting("confirm", "truth", 'or "top1": no user, the best match is taken'),
+        Setting(
+            "confirm", "truth", 'or "top1": no user, the best match is taken', range="truth|top1"
+        ),
         Setting("truth", None, "confirm=truth: path of truth.json; default: beside the video"),
         Setting(
             "max_offset_deg",

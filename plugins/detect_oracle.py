@@ -40,7 +40,12 @@ class OracleDetector(Stage):
     preference = NEVER_DEFAULT
     settings = (
         Setting("truth", None, "path to truth.json; default: beside the video"),
-        Setting("schedule", "every", 'or "compass": only on the start frames (vision/schedule.py)'),
+        Setting(
+            "schedule",
+            "every",
+            'or "compass": only on the start frames (vision/schedule.py)',
+            range="every|compass",
+        ),
         Setting("every_n_frames", 1, 'schedule "every": detect on every n-th frame', range=">=1"),
         Setting(
             "turn_fraction",
@@ -55,7 +60,12 @@ class OracleDetector(Stage):
             "share of landmark appearances that peak on a wrong landmark",
             range="0..1",
         ),
-        Setting("confusion_per", "appearance", 'or "detection": each detection decides alone'),
+        Setting(
+            "confusion_per",
+            "appearance",
+            'or "detection": each detection decides alone',
+            range="appearance|detection",
+        ),
         Setting("min_visible", 0.5, "visible_fraction a board needs to be detected", range="0..1"),
         Setting(
             "min_box_px",

@@ -41,7 +41,7 @@ class TenengradIdentifier(Stage):
     description = "sharpness-weighted landmark probabilities, key frame and bearing per sequence"
     uses = ("video", "compass", "camera")
     settings = (
-        Setting("combine", "log", 'or "linear" (eq. 6 on probabilities)'),
+        Setting("combine", "log", 'or "linear" (eq. 6 on probabilities)', range="log|linear"),
         Setting(
             "compass_smooth_s",
             0.2,

@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 # The largest JSON input read: a simulated truth.json of 7,200 frames is about 6 MB, a site
-# or data set far less; 32 MB of the worst shape parses into about 0.7 GB.
+# or data set far less; 32 MB of the worst shape (`[[],[],...]`) parses into 0.9 GB.
 MAX_JSON_BYTES = 32 * 1024 * 1024
 
 

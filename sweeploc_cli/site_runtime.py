@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from sweeploc_cli.core.context import Prior, Resources, StageContext
-from sweeploc_cli.core.files import ensure_writable_dir, write_json_atomic
+from sweeploc_cli.core.files import ensure_writable_dir, remove_empty_folders, write_json_atomic
 from sweeploc_cli.core.pipeline import RunResult, check_stage_inputs, run_pipeline
 from sweeploc_cli.core.registry import StageRegistry, stage_registry
 from sweeploc_cli.core.selection import Selection, check_forced_kinds, resolve_selection
@@ -212,10 +212,16 @@ class Site:
         query = self.query(video, compass, compass_offset_s, prior, hfov_deg)
         ctx = self.context_for(query)
         self.check_inputs(ctx, selection)
+        new_folder = work is not None and not Path(work).exists()
         workspace = None if work is None else Workspace(ensure_writable_dir(Path(work)))
         if workspace is not None:
             check_run_folder(workspace, query)
-        location = self.run(ctx, selection, workspace, force=force, progress=progress)
+        try:
+            location = self.run(ctx, selection, workspace, force=force, progress=progress)
+        except BaseException:
+            if new_folder and workspace is not None:  # a run that failed before any stage
+                remove_empty_folders(workspace.root)  # finished leaves no folder behind
+            raise
         if workspace is not None:
             workspace.write_run({"query": query.as_dict(), "selection": vars(selection)})
         return location

@@ -147,6 +147,18 @@ def test_settings_are_declared_once_and_derived():
         checked_setting(Example, "sigma", 1)
 
 
+def test_a_text_setting_with_choices_refuses_any_other_before_running():
+    class Example(Stage):
+        kind, name = "locate", "example"
+        settings = (Setting("mode", "fast", "how hard to try", range="fast|slow"),)
+
+    assert checked_setting(Example, "mode", "slow") == "slow"
+    with pytest.raises(InputError, match="must be one of 'fast', 'slow', got 'zzz'"):
+        checked_setting(Example, "mode", "zzz")
+    with pytest.raises(ValueError, match="default 'fast' not in slow"):
+        Setting("mode", "fast", range="slow")
+
+
 def test_a_setting_declared_twice_or_with_a_bad_range_fails_at_import():
     with pytest.raises(TypeError, match="declares a setting twice"):
         type("Twice", (Stage,), {"settings": (Setting("a", 1), Setting("a", 2))})

@@ -89,9 +89,10 @@ def test_a_tiny_site_copy_still_validates(tmp_path):
     "args, expected",
     [
         (["--seed", "-1"], "'--seed': -1 is not in the range"),
-        (["--start-deg", "inf"], "--start-deg: must be a finite number"),
-        (["--start-deg", "nan"], "--start-deg: must be a finite number"),
-        (["--sweep-deg", "nan"], "--sweep-deg: must be a finite number"),
+        (["--start-deg", "inf"], "--start-deg': 'inf' is not a finite number"),
+        (["--start-deg", "nan"], "--start-deg': 'nan' is not a finite number"),
+        (["--sweep-deg", "nan"], "--sweep-deg': 'nan' is not a finite number"),
+        (["--size", "4000x2160"], "8,294,400 in all (4K), got 4000x2160"),
         (["--fps", "1e7", "--duration-s", "120", "--exposure-s", "0"], "--fps: must be positive"),
         (["--fps", "240", "--duration-s", "120", "--exposure-s", "0"], "more than 7200 frames"),
         (["--size", "16x16", "--duration-s", "120", "--fps", "1e7"], "--fps: must be positive"),

@@ -76,8 +76,12 @@ def test_every_conf_range_names_a_numeric_setting():
     for kind in registry.stages:
         for name in registry.names(kind):
             cls = registry.get(kind, name)
-            for key in cls.conf_ranges:
-                assert isinstance(cls.default_conf.get(key), int | float), (cls, key)
+            for key, allowed in cls.conf_ranges.items():
+                default = cls.default_conf.get(key)
+                if isinstance(default, str):  # a text setting's choices, "log|linear"
+                    assert default in allowed.split("|"), (cls, key)
+                else:
+                    assert isinstance(default, int | float), (cls, key)
 
 
 def test_settings_are_normalised_and_bounded():
@@ -318,7 +322,7 @@ def _compass(tmp_path, text):
         ("unbuilt_site", "has not been built"),
         ("truncated_video", "truncated"),
         ("prior_off_the_floor", "from the accessible floor"),
-        ("prior_not_finite", "need finite"),
+        ("prior_not_finite", "'nan' is not a finite number"),
         ("work_is_a_file", "cannot write"),
         ("plot_is_a_folder", "is a folder"),
         ("video_under_a_second", "a sweep needs at least 1 s"),

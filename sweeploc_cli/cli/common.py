@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 
 import click
 from rich.console import Console
@@ -11,11 +12,23 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from sweeploc_cli.errors import SiteError
 from sweeploc_cli.json_reader import parse_json
 
-stderr = Console(stderr=True)
+# Messages on stderr are never wrapped: a problem stays on one line, whatever the terminal.
+stderr = Console(stderr=True, soft_wrap=True)
 stdout = Console()
 
 
 # -- argument types -------------------------------------------------------------------------
+
+
+class NotFinite(ValueError):
+    pass
+
+
+def finite(text: str) -> float:
+    value = float(text)
+    if not math.isfinite(value):
+        raise NotFinite(f"{text!r} is not a finite number")
+    return value
 
 
 class PairType(click.ParamType):
@@ -32,13 +45,32 @@ class PairType(click.ParamType):
             if len(parts) != self.count:
                 raise ValueError
             return tuple(self.cast(p) for p in parts)
-        except ValueError:
-            self.fail(f"expected {self.name}, got {value!r}", param, ctx)
+        except ValueError as exc:
+            why = f" ({exc})" if isinstance(exc, NotFinite) else ""
+            self.fail(f"expected {self.name}, got {value!r}{why}", param, ctx)
 
 
-AT = PairType(",", float, "X,Y in metres")
+class FiniteFloat(click.FloatRange):
+    """A number option that refuses nan and inf: click's FloatRange lets NaN through (every
+    comparison with it is false), and a NaN reaches the arithmetic as a traceback."""
+
+    def convert(self, value, param, ctx):
+        number = super().convert(value, param, ctx)
+        if not math.isfinite(number):
+            self.fail(f"{value!r} is not a finite number", param, ctx)
+        return number
+
+    def get_metavar(self, param, ctx=None):
+        return "FLOAT" if self.min is None and self.max is None else None
+
+    def _describe_range(self) -> str:  # click's hook for the help text: no "x<=None"
+        return "" if self.min is None and self.max is None else super()._describe_range()
+
+
+AT = PairType(",", finite, "X,Y in metres")
 SIZE = PairType("x", int, "WIDTHxHEIGHT in pixels")
-PRIOR = PairType(",", float, "X,Y,RADIUS in metres", count=3)
+PRIOR = PairType(",", finite, "X,Y,RADIUS in metres", count=3)
+FINITE = FiniteFloat()
 
 
 class StageChoice(click.ParamType):
@@ -83,8 +115,21 @@ def group_settings(settings) -> dict[str, dict]:
     return grouped
 
 
-def progress_bar() -> Progress:
-    return Progress(
+class ProgressBar(Progress):
+    """A rich Progress that erases itself when the work inside fails, so a failed command
+    leaves only its one error line on stderr; a finished bar stays."""
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is not None:
+            self.erase_on_stop()
+        super().__exit__(exc_type, exc, tb)
+
+    def erase_on_stop(self) -> None:
+        self.live.transient = True
+
+
+def progress_bar() -> ProgressBar:
+    return ProgressBar(
         TextColumn("[bold]{task.description}"),
         BarColumn(),
         MofNCompleteColumn(),

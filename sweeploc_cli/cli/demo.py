@@ -56,7 +56,9 @@ def demo_cmd(site: Path, seed: int | None, out: Path) -> None:
     sweep = out / "sweep"
     with progress_bar() as bar:
         task = bar.add_task("rendering the sweep", total=None)
-        truth = simulate_clip(loaded, params, sweep, progress=lambda k: bar.advance(task, k))
+        truth = simulate_clip(
+            loaded, params, sweep, progress=lambda k: bar.advance(task, k), force=True
+        )  # demo-out/sweep is the demo's own: each demo replaces the last
     run_folder = out / "sweep.sweeploc"
     shutil.rmtree(run_folder, ignore_errors=True)  # a new sweep: nothing to reuse
     opened = open_site_or_fail(site, registry)

@@ -13,6 +13,7 @@ from rich.table import Table
 
 from sweeploc_cli.cli.common import (
     PRIOR,
+    FiniteFloat,
     StageChoice,
     StageSetting,
     emit_json,
@@ -133,7 +134,7 @@ def stages_cmd(as_json: bool, markdown: bool) -> None:
 @click.option("--force", "force", multiple=True, help="Rerun this stage kind (repeatable).")
 @click.option(
     "--compass-offset-s",
-    type=click.FloatRange(-86400, 86400),
+    type=FiniteFloat(-86400, 86400),
     default=0.0,
     show_default=True,
     help="Added to compass times to put them on the video's clock.",
@@ -141,7 +142,7 @@ def stages_cmd(as_json: bool, markdown: bool) -> None:
 @click.option("--prior", type=PRIOR, help="Rough position X,Y,RADIUS (m), e.g. from Wi-Fi.")
 @click.option(
     "--hfov-deg",
-    type=click.FloatRange(min=5, max=170),
+    type=FiniteFloat(min=5, max=170),
     help="Camera field of view (default the site's camera).",
 )
 @click.option(
@@ -226,6 +227,9 @@ def localizing_bar(stages: int):
 
     try:
         yield tell
+    except BaseException:
+        bar.erase_on_stop()
+        raise
     finally:
         if task is not None:
             bar.stop()
@@ -314,6 +318,11 @@ def run_stage_cmd(kind, run, choices, settings, only, as_json, plot) -> None:
             f"{workspace.run_json} is damaged ({type(exc).__name__}: {exc}); run `sweeploc "
             "locate` again"
         ) from None
+    if query.video is None or query.compass is None:  # every run folder `locate` writes has both
+        raise InputError(
+            f"{workspace.run_json} is damaged (its query names no video or compass log); run "
+            "`sweeploc locate` again"
+        )
     site = open_site_or_fail(query.site)
     selection = site.selection(dict(choices), group_settings(settings), base=base)
     start = KINDS.index(kind)

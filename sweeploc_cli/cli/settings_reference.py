@@ -33,6 +33,8 @@ def settings_markdown(rows: list[dict[str, Any]]) -> str:
         parts.append("\n| setting | default | allowed | meaning |\n|---|---|---|---|\n")
         for s in row["settings"]:
             allowed = s["range"] or _kind_of(s["default"])
+            if isinstance(s["default"], str) and s["range"]:  # a text setting's choices
+                allowed = ", ".join(f'`"{choice}"`' for choice in s["range"].split("|"))
             meaning = " ".join(s["help"].split()).replace("|", "\\|")
             parts.append(
                 f"| `{s['name']}` | `{json.dumps(s['default'])}` | {allowed} | {meaning} |\n"

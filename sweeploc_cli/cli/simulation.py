@@ -7,7 +7,15 @@ from pathlib import Path
 import click
 from rich.table import Table
 
-from sweeploc_cli.cli.common import AT, SIZE, emit_json, load_site_or_fail, progress_bar, stdout
+from sweeploc_cli.cli.common import (
+    AT,
+    FINITE,
+    SIZE,
+    emit_json,
+    load_site_or_fail,
+    progress_bar,
+    stdout,
+)
 
 
 def register(cli: click.Group) -> None:
@@ -19,23 +27,23 @@ def register(cli: click.Group) -> None:
 def sim_options(func):
     """The simulation flags shared by `simulate` and `make-dataset`."""
     options = [
-        click.option("--start-deg", type=float, help="Heading at the start (default random)."),
-        click.option("--sweep-deg", type=float, help="Total turn, degrees (default 120-360)."),
+        click.option("--start-deg", type=FINITE, help="Heading at the start (default random)."),
+        click.option("--sweep-deg", type=FINITE, help="Total turn, degrees (default 120-360)."),
         click.option("--direction", type=click.Choice(["cw", "ccw"]), help="Default random."),
-        click.option("--duration-s", type=float, help="Clip length (default 6-8 s)."),
-        click.option("--fps", type=float, default=30.0, show_default=True),
+        click.option("--duration-s", type=FINITE, help="Clip length (default 6-8 s)."),
+        click.option("--fps", type=FINITE, default=30.0, show_default=True),
         click.option("--size", type=SIZE, help="Frame size WxH (default the site's camera)."),
-        click.option("--fov-deg", type=float, help="Horizontal field of view (default site's)."),
+        click.option("--fov-deg", type=FINITE, help="Horizontal field of view (default site's)."),
         click.option(
             "--compass-bias-deg",
-            type=float,
+            type=FINITE,
             default=8.0,
             show_default=True,
             help="Std of the per-clip constant compass bias.",
         ),
         click.option(
             "--compass-noise-deg",
-            type=float,
+            type=FINITE,
             default=3.0,
             show_default=True,
             help="Std of the compass white noise.",
@@ -43,14 +51,14 @@ def sim_options(func):
         click.option("--pedestrians", type=int, default=3, show_default=True),
         click.option(
             "--exposure-s",
-            type=float,
+            type=FINITE,
             default=1 / 60,
             show_default=True,
             help="Exposure time; sets motion blur (0 disables it).",
         ),
         click.option(
             "--arm-radius-m",
-            type=float,
+            type=FINITE,
             default=0.3,
             show_default=True,
             help="How far in front of the turning axis the phone is held.",
@@ -93,19 +101,30 @@ def _sim_params(kwargs, **extra):
 @click.option("--at", type=AT, help="Standing position X,Y in metres (default random).")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @sim_options
+@click.option("--force", is_flag=True, help="Replace a clip already in --out.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
-def simulate(site, out, at, seed, as_json, **kwargs) -> None:
+def simulate(site, out, at, seed, force, as_json, **kwargs) -> None:
     """Render one sweep video with its compass log and ground truth."""
-    from sweeploc_cli.sim.clip import check_position, simulate_clip, sweep_clearance_m
+    from sweeploc_cli.sim.clip import (
+        check_position,
+        refuse_existing_clip,
+        simulate_clip,
+        sweep_clearance_m,
+    )
 
     loaded = load_site_or_fail(site)
     params = _sim_params(kwargs, at=at, seed=seed)
     params.validate()
-    if at is not None:  # before the progress bar starts, so a bad --at is a single line
+    # before the progress bar starts, so a bad --at or a taken --out is a single line
+    if at is not None:
         check_position(loaded, at, sweep_clearance_m(params))
+    if not force:
+        refuse_existing_clip(out)
     with progress_bar() as progress:
         task = progress.add_task("rendering", total=None)
-        truth = simulate_clip(loaded, params, out, progress=lambda k: progress.advance(task, k))
+        truth = simulate_clip(
+            loaded, params, out, progress=lambda k: progress.advance(task, k), force=force
+        )
     summary = _clip_summary(loaded, truth, out)
     if as_json:
         emit_json(summary)
@@ -166,18 +185,27 @@ def _print_clip_summary(s: dict) -> None:
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.option("--out", "out", type=click.Path(path_type=Path), required=True)
 @sim_options
+@click.option("--force", is_flag=True, help="Replace a data set already in --out.")
 @click.option("--json", "as_json", is_flag=True, help="Print dataset.json's content.")
-def make_dataset_cmd(site, queries, seed, out, as_json, **kwargs) -> None:
+def make_dataset_cmd(site, queries, seed, out, force, as_json, **kwargs) -> None:
     """Simulate QUERIES sweeps spread over the site, listed in OUT/dataset.json."""
-    from sweeploc_cli.sim.dataset_writer import make_dataset
+    from sweeploc_cli.sim.dataset_writer import make_dataset, refuse_existing_dataset
 
     loaded = load_site_or_fail(site)
     params = _sim_params(kwargs)
     params.validate()
+    if not force:  # before the progress bar starts: a single line
+        refuse_existing_dataset(out)
     with progress_bar() as progress:
         task = progress.add_task(f"{queries} queries", total=queries)
         dataset = make_dataset(
-            loaded, out, queries, seed, params, progress=lambda k: progress.advance(task, k)
+            loaded,
+            out,
+            queries,
+            seed,
+            params,
+            progress=lambda k: progress.advance(task, k),
+            force=force,
         )
     if as_json:
         emit_json(dataset)

@@ -9,7 +9,13 @@ from pathlib import Path
 import click
 from rich.table import Table
 
-from sweeploc_cli.cli.common import emit_json, load_site_or_fail, progress_bar, stdout
+from sweeploc_cli.cli.common import (
+    FiniteFloat,
+    emit_json,
+    load_site_or_fail,
+    progress_bar,
+    stdout,
+)
 
 log = logging.getLogger(__name__)
 
@@ -100,7 +106,7 @@ def validate_site(site: Path, as_json: bool) -> None:
 )
 @click.option(
     "--grid-step-m",
-    type=click.FloatRange(min=0.1, max=5),
+    type=FiniteFloat(min=0.1, max=5),
     default=0.5,
     show_default=True,
     help="Cell size of the visibility grid.",

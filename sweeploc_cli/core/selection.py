@@ -39,7 +39,12 @@ def resolve_selection(
     kinds = tuple(kinds)
     names = dict(base.names) if base else {}
     confs = {k: dict(v) for k, v in (base.confs if base else {}).items()}
-    for kind, conf in confs.items():  # a saved run.json may be hand-edited
+    for kind, name in names.items():  # a saved run.json may be hand-edited
+        try:
+            registry.get(kind, name)
+        except InputError as exc:
+            raise InputError(f"saved selection: {exc}; rerun `sweeploc locate`") from None
+    for kind, conf in confs.items():
         if not isinstance(conf, dict):
             raise InputError(f"saved settings of {kind} are not an object; rerun `sweeploc locate`")
         if kind in names:

@@ -18,7 +18,8 @@ MAX_SETTING_MAGNITUDE = 1e9  # beyond this a number is a typo, and numpy would o
 
 @dataclass(frozen=True)
 class Setting:
-    """One key of a stage's conf. `range` bounds a number: ">0", ">=2" or "0..1" (inclusive)."""
+    """One key of a stage's conf. `range` bounds a number: ">0", ">=2" or "0..1" (inclusive),
+    or lists a text setting's choices: "log|linear"."""
 
     name: str
     default: Any
@@ -26,8 +27,10 @@ class Setting:
     range: str | None = None
 
     def __post_init__(self) -> None:
-        if self.range is not None:
+        if self.range is not None and not isinstance(self.default, str):
             in_range(0.0, self.range)  # a malformed range fails when the plugin is imported
+        elif self.range is not None and self.default not in self.range.split("|"):
+            raise ValueError(f"setting {self.name}: default {self.default!r} not in {self.range}")
 
     def as_dict(self) -> dict[str, Any]:
         return {"name": self.name, "default": self.default, "help": self.help, "range": self.range}
@@ -87,7 +90,13 @@ def checked_value(setting: Setting, value: Any, where: str) -> Any:
         return value  # None or a structure: the stage checks it
     if not ok:
         raise InputError(f"{where}: expected {expected}, got {_shown(value)}")
-    if setting.range is not None and not in_range(value, setting.range):
+    if setting.range is None:
+        return value
+    if isinstance(default, str):
+        if value not in setting.range.split("|"):
+            choices = ", ".join(repr(c) for c in setting.range.split("|"))
+            raise InputError(f"{where}: must be one of {choices}, got {_shown(value)}")
+    elif not in_range(value, setting.range):
         raise InputError(f"{where}: must be {setting.range}, got {_shown(value)}")
     return value
 

@@ -8,18 +8,19 @@ version, and `read_manifest` is the one place that checks them.
 
 from __future__ import annotations
 
+import glob
 import os
 import shutil
 import tempfile
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from sweeploc_cli.core.files import write_json_atomic
 from sweeploc_cli.errors import InputError
-from sweeploc_cli.json_reader import parse_json
+from sweeploc_cli.json_reader import read_json_file
 
 # fill(staging folder) writes the product's files and returns its manifest fields.
 Fill = Callable[[Path], dict[str, Any]]
@@ -105,20 +106,51 @@ def staging_folder(final: Path) -> Iterator[Path]:
 def publish(staging: Path, final: Path, complete: Callable[[], bool] | None = None) -> None:
     """Rename `staging` to `final`, replacing what is there.
 
-    When another process renames its identical product into place between our removal and
-    our rename, ours is dropped if `complete()` says theirs is whole.
+    The old product is first renamed away whole (into a hidden `.partial-NAME-old-*` folder,
+    removed afterwards), never deleted in place: a process killed mid-way leaves the old
+    product or the new one, never half of one under its final name with its manifest intact.
+    When another process renames its identical product into place between our move and our
+    rename, ours is dropped if `complete()` says theirs is whole.
     """
-    shutil.rmtree(final, ignore_errors=True)
+    old = None
+    if final.exists():
+        old = Path(tempfile.mkdtemp(prefix=f".partial-{final.name}-old-", dir=final.parent))
+        try:
+            os.replace(final, old / final.name)
+        except FileNotFoundError:  # another writer moved it away meanwhile
+            pass
     try:
         os.replace(staging, final)
     except OSError:
         if complete is None or not complete():
+            if old is not None and not final.exists():  # put the old product back
+                with suppress(OSError):
+                    os.replace(old / final.name, final)
             raise
+    finally:
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+
+
+def remove_staging_leftovers(folder: Path, name: str | None = None) -> list[Path]:
+    """Remove the staging folders that killed writers left in `folder`; returns them.
+
+    name: only those of the product `name` (`.partial-NAME-*`), else every `.partial-*`.
+    Only for a caller that holds the lock of every writer there (sitebuild's build lock):
+    without it, a running writer's staging folder could be removed under it. Readers never
+    look at these folders either way.
+    """
+    folder = Path(folder)
+    pattern = f".partial-{glob.escape(name)}-*" if name else ".partial-*"
+    found = sorted(folder.glob(pattern)) if folder.is_dir() else []
+    for leftover in found:
+        shutil.rmtree(leftover, ignore_errors=True)
+    return found
 
 
 def read_json_object(path: Path) -> dict[str, Any]:
     try:
-        obj = parse_json(Path(path).read_text(encoding="utf-8"))
+        obj = read_json_file(path)
     except (OSError, ValueError) as exc:
         raise InputError(f"cannot read {path}: {exc}") from None
     if not isinstance(obj, dict):

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import logging
 import os
+import threading
+import time
 import traceback
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
@@ -79,8 +81,8 @@ def evaluate(plan: EvalPlan, queries: list[DatasetQuery], jobs: int, progress=No
     with ProcessPoolExecutor(
         max_workers=jobs,
         mp_context=context,
-        initializer=_init_worker,
-        initargs=(plan.threads_per_job,),
+        initializer=_init_pool_worker,
+        initargs=(plan.threads_per_job, os.getpid()),
     ) as pool:
         pending = {pool.submit(evaluate_query, plan, q): q for q in queries}
         try:
@@ -101,6 +103,28 @@ def _init_worker(threads: int) -> None:
     import cv2
 
     cv2.setNumThreads(threads)
+
+
+def _init_pool_worker(threads: int, parent: int) -> None:
+    _init_worker(threads)
+    _exit_with_parent(parent)
+
+
+def _exit_with_parent(parent: int, poll_s: float = 1.0) -> None:
+    """End this pool worker when the eval that started it is gone.
+
+    A SIGKILLed eval cannot stop its pool: without this, each worker would go on with the
+    queries queued to it and then wait for more forever (issue 12). Exiting mid-query is
+    safe: every file is staged and renamed into place, so a rerun finds whole ones only.
+    parent: the eval's pid, passed in (it may be gone before this worker starts).
+    """
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(poll_s)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
 
 
 def _tell(progress, query_id: str, rows: dict) -> None:

@@ -30,6 +30,10 @@ KEYFRAME_BASELINE_M = 0.05  # a strip serves frames whose camera is within ~5 cm
 MAX_FPS = 240.0
 MAX_FRAMES = 7_200  # 2 minutes at 60 fps
 MAX_PEDESTRIANS = 500  # 3,000 took 22 s to place
+# A phone records at most 4K; the renderer holds about 95 bytes per pixel (8192x8192 took
+# 6.3 GB, and its encoder then refused the size).
+MAX_FRAME_SIDE_PX = 4096
+MAX_FRAME_PIXELS = 3840 * 2160
 MAX_ARM_RADIUS_M = 2.0  # a phone held at arm's length is ~0.3-0.7 m from the turning axis
 
 
@@ -76,8 +80,14 @@ class SimParams:
             bad("--arm-radius-m", f"at most {MAX_ARM_RADIUS_M:g} m, got {self.arm_radius_m:g}")
         if self.size is not None and min(self.size) <= 0:
             bad("--size", f"width and height must be positive, got {self.size[0]}x{self.size[1]}")
-        if self.size is not None and max(self.size) > 8192:
-            bad("--size", f"at most 8192 pixels on a side, got {self.size[0]}x{self.size[1]}")
+        if self.size is not None and (
+            max(self.size) > MAX_FRAME_SIDE_PX or self.size[0] * self.size[1] > MAX_FRAME_PIXELS
+        ):
+            bad(
+                "--size",
+                f"at most {MAX_FRAME_SIDE_PX} pixels on a side and {MAX_FRAME_PIXELS:,} in all "
+                f"(4K), got {self.size[0]}x{self.size[1]}",
+            )
         if self.size is not None and min(self.size) < 16:
             bad("--size", "frames must be at least 16 pixels on each side")
         if self.fov_deg is not None and not 10 <= self.fov_deg <= 170:
@@ -151,9 +161,29 @@ def _sha256(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
-def simulate_clip(site, params: SimParams, out_dir: Path, progress=None) -> dict:
-    """Render video.mp4, compass.csv and truth.json into out_dir; return the truth dict."""
+CLIP_FILES = ("video.mp4", "compass.csv", "truth.json")
+
+
+def refuse_existing_clip(out_dir: Path) -> None:
+    """An InputError when out_dir already holds (part of) a clip: never replace one silently."""
+    found = [name for name in CLIP_FILES if (Path(out_dir) / name).exists()]
+    if found:
+        raise InputError(
+            f"{out_dir} already holds a clip ({', '.join(found)}); pass --force to replace it"
+        )
+
+
+def simulate_clip(
+    site, params: SimParams, out_dir: Path, progress=None, force: bool = False
+) -> dict:
+    """Render video.mp4, compass.csv and truth.json into out_dir; return the truth dict.
+
+    The files are written into a staging folder and renamed into place (truth.json last);
+    a clip already in out_dir is an InputError unless `force`.
+    """
     params.validate()
+    if not force:
+        refuse_existing_clip(out_dir)
     seeds = np.random.SeedSequence(params.seed).spawn(6)
     rng_pos, rng_sweep, rng_compass, rng_people, rng_photo, rng_noise = (
         np.random.default_rng(s) for s in seeds
@@ -207,7 +237,8 @@ def simulate_clip(site, params: SimParams, out_dir: Path, progress=None) -> dict
     blur_px = np.abs(np.radians(sweep.heading_rate(times))) * params.exposure_s * K.focal_px
 
     frames_truth = []
-    with staged_output(out_dir) as stage:
+    check = None if force else (lambda: refuse_existing_clip(out_dir))  # one made meanwhile
+    with staged_output(out_dir, last="truth.json", check=check) as stage:
         with VideoSink(stage / "video.mp4", params.fps, (K.width, K.height)) as video:
             for group in plan_strips(poses, KEYFRAME_BASELINE_M):
                 strip = strip_for_poses(scene, maker, [poses[i] for i in group], blur_px[group])

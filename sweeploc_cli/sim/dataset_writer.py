@@ -40,27 +40,48 @@ def spread_positions(site, n: int, rng, clearance_m: float) -> np.ndarray:
     return pool[chosen]
 
 
+def refuse_existing_dataset(out_dir: Path) -> None:
+    """An InputError when out_dir already holds a data set: never replace one silently."""
+    if (Path(out_dir) / "dataset.json").exists():
+        raise InputError(
+            f"{out_dir} already holds a data set (dataset.json); pass --force to replace it"
+        )
+
+
 def make_dataset(
-    site, out_dir: Path, queries: int, seed: int, base: SimParams, progress=None
+    site,
+    out_dir: Path,
+    queries: int,
+    seed: int,
+    base: SimParams,
+    progress=None,
+    force: bool = False,
 ) -> dict:
     """Simulate `queries` clips into out_dir/qNNN/ and list them in out_dir/dataset.json.
 
     `progress(1)` is called after each query.
 
-    dataset.json is written last, so an interrupted run never looks like a finished data set.
+    dataset.json is written last, so an interrupted run never looks like a finished data set;
+    a data set already in out_dir is an InputError unless `force`, and then its dataset.json
+    is removed before the first clip is rendered, so an interrupted replacement never lists
+    old and new clips together. A folder without dataset.json (an interrupted run) is
+    simply written again.
     """
     base.validate()
     if seed < 0:
         raise InputError(f"--seed: must not be negative, got {seed}")
     check_room_to_turn(site, sweep_clearance_m(base))  # before the output folder exists
+    if not force:
+        refuse_existing_dataset(out_dir)
     out_dir = ensure_writable_dir(Path(out_dir))
+    (out_dir / "dataset.json").unlink(missing_ok=True)
     rng = np.random.default_rng(seed)
     positions = spread_positions(site, queries, rng, sweep_clearance_m(base))
     entries = []
     for i, xy in enumerate(positions):
         name = f"q{i:03d}"
         params = replace(base, at=(float(xy[0]), float(xy[1])), seed=seed * 100003 + i)
-        truth = simulate_clip(site, params, out_dir / name)
+        truth = simulate_clip(site, params, out_dir / name, force=True)  # the set's own
         if progress:
             progress(1)
         entries.append(
@@ -84,5 +105,7 @@ def make_dataset(
         "simulation": {k: v for k, v in vars(base).items() if k not in ("at", "seed")},
         "queries": entries,
     }
+    if not force:
+        refuse_existing_dataset(out_dir)  # another run finished one here meanwhile
     write_json_atomic(out_dir / "dataset.json", dataset)
     return dataset

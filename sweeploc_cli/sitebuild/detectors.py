@@ -142,6 +142,8 @@ def built_detectors(build_folder: Path, site_hash: str) -> dict[str, DetectorInf
     """The detectors under build_folder/detectors that were built for this site content."""
     found = {}
     for folder in sorted((build_folder / "detectors").glob("*")):
+        if folder.name.startswith("."):  # a staging folder (.partial-*), complete or not
+            continue
         info = read_detector(folder)
         if info is not None and info.manifest.get("site_hash") == site_hash:
             found[info.family] = info

@@ -22,8 +22,10 @@ from sweeploc_cli.sitebuild.tables import (
     DEFAULT_GRID_STEP_M,
     DEFAULT_SEED,
     DEFAULT_SWEEPS,
+    build_lock,
     build_site,
     find_site_build,
+    remove_build_leftovers,
     site_content_hash,
 )
 
@@ -54,11 +56,15 @@ def build_everything(
     force: bool = False,
     keep_current: bool = False,
     progress: BuildReporter | None = None,
+    lock_wait_s: float | None = None,
 ) -> dict[str, Any]:
     """Build the site's products; a summary (what `build-site --json` prints).
 
     keep_current: a current build is kept whatever parameters it was made with (what
-    `locate --build` wants: a build, not a particular one).
+    `locate --build` wants: a build, not a particular one). The whole build holds the site's
+    build lock (tables.build_lock): a concurrent build of the same site, from any command,
+    waits for this one (up to lock_wait_s, default tables.BUILD_LOCK_WAIT_S) and then finds
+    it up to date.
     """
     from sweeploc_cli.vision.detector import FAMILIES, build_unavailable
 
@@ -80,12 +86,15 @@ def build_everything(
     sweeps = DEFAULT_SWEEPS if sweeps is None else sweeps
     grid_step_m = DEFAULT_GRID_STEP_M if grid_step_m is None else grid_step_m
     per_landmark = survey_per_landmark or DEFAULT_SURVEY_PER_LANDMARK
-    folder, reused = (find_site_build(site)[0], True) if keep_current else (None, False)
-    if folder is None:
-        folder, reused = build_site(site, None, sweeps, grid_step_m, seed, force, progress.tables)
-    summaries = build_vision(
-        site, folder, families, per_landmark, seed, force, progress.detectors, progress.survey
-    )
+    with build_lock(site, wait_s=lock_wait_s):
+        folder, reused = (find_site_build(site)[0], True) if keep_current else (None, False)
+        if folder is None:
+            folder, reused = build_site(
+                site, None, sweeps, grid_step_m, seed, force, progress.tables
+            )
+        summaries = build_vision(
+            site, folder, families, per_landmark, seed, force, progress.detectors, progress.survey
+        )
     return {
         "site": site.name,
         "build": str(folder),
@@ -108,12 +117,29 @@ def build_vision(
     """Render the survey if the site has none, then train or index each detector (cached).
 
     progress: a vision.detector.BuildProgress; survey_progress(k) advances the photo count.
-    Returns one summary per detector.
+    Returns one summary per detector. Holds the build lock of `folder` (tables.build_lock).
     """
-    from sweeploc_cli.vision.survey_data import SurveyData
-
     if not detectors:
         return []
+    with build_lock(site, folder):
+        remove_build_leftovers(folder)
+        return _build_vision_locked(
+            site, folder, detectors, survey_per_landmark, seed, force, progress, survey_progress
+        )
+
+
+def _build_vision_locked(
+    site: Site,
+    folder: Path,
+    detectors: list[str],
+    survey_per_landmark: int,
+    seed: int,
+    force: bool,
+    progress: Any,
+    survey_progress: Callable[[int], None] | None,
+) -> list[dict]:
+    from sweeploc_cli.vision.survey_data import SurveyData
+
     site_hash = site_content_hash(site)
     survey_folder, rendered = ensure_survey(
         site, site_hash, folder, survey_per_landmark, seed, survey_progress

@@ -7,11 +7,14 @@ changing a parameter makes `locate` ask for a rebuild instead of using stale tab
 
 from __future__ import annotations
 
+import contextlib
+import glob
 import hashlib
 import logging
 import os
 import tempfile
 import time
+from contextlib import AbstractContextManager
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +22,8 @@ import shapely
 
 from sweeploc_cli import __version__
 from sweeploc_cli.core.files import write_npz_atomic
-from sweeploc_cli.core.store import Fill, ProductKind, ProductStore
+from sweeploc_cli.core.lock import exclusive_lock
+from sweeploc_cli.core.store import Fill, ProductKind, ProductStore, remove_staging_leftovers
 from sweeploc_cli.errors import InputError
 from sweeploc_cli.models.site import Site, site_json_path
 from sweeploc_cli.models.site_build import SiteBuild
@@ -42,6 +46,9 @@ MANIFEST = "build.json"
 SITE_BUILDS = ProductStore(
     ProductKind(SCHEMA, SCHEMA_VERSION, MANIFEST, "run `sweeploc build-site` again")
 )
+# How long a second writer of a build waits for the first before giving up (the food plaza
+# with both detectors builds in about 15 min on 2 cores).
+BUILD_LOCK_WAIT_S = 3600.0
 
 
 def site_content_hash(site: Site) -> str:
@@ -246,19 +253,89 @@ def build_site(
     force: bool = False,
     progress=None,
 ) -> tuple[Path, bool]:
-    """Build (or reuse) the site's products; returns (folder, reused)."""
+    """Build (or reuse) the site's products; returns (folder, reused).
+
+    Holds the build lock throughout (see `build_lock`): a second build of the same site waits.
+    """
     params = build_params(sweeps, grid_step_m, seed)
     folders = [Path(out)] if out is not None else default_build_dirs(site)
-    if not force:
-        folder, _ = find_site_build(site, folders)
-        if folder is not None and _read_manifest(folder).get("params") == params:
-            return folder, True
-    target = _writable_folder(folders)
-    started = time.perf_counter()
-    build = compute_site_build(site, sweeps, grid_step_m, seed, progress)
-    fill = site_build_fields(build, params, time.perf_counter() - started)
-    SITE_BUILDS.write(target, fill, carry=_keep_vision_products)
+    try:
+        target = _writable_folder(folders)
+    except InputError:  # nowhere to write: a current build there is still good
+        current = None if force else _current_build(site, folders, params)
+        if current is None:
+            raise
+        return current, True
+    with build_lock(site, target):
+        remove_build_leftovers(target)
+        current = None if force else _current_build(site, folders, params)
+        if current is not None:
+            return current, True
+        started = time.perf_counter()
+        build = compute_site_build(site, sweeps, grid_step_m, seed, progress)
+        fill = site_build_fields(build, params, time.perf_counter() - started)
+        SITE_BUILDS.write(target, fill, carry=_keep_vision_products)
     return target, False
+
+
+def _current_build(site: Site, folders: list[Path], params: dict) -> Path | None:
+    folder, _ = find_site_build(site, folders)
+    manifest = None if folder is None else _read_manifest(folder)
+    return folder if manifest is not None and manifest.get("params") == params else None
+
+
+def build_lock(
+    site: Site, folder: Path | None = None, wait_s: float | None = None
+) -> AbstractContextManager[None]:
+    """The lock that every writer of a site build holds: `.NAME.lock` beside the build folder
+    (SITE/.build.lock), so two builds of one site never interleave their renames.
+
+    folder: the build folder (default where build_site writes: the first writable place of
+    default_build_dirs). Reentrant in one thread; a second process waits up to `wait_s`
+    (default BUILD_LOCK_WAIT_S) with a warning naming the first, then fails.
+    """
+    if folder is None:
+        try:
+            folder = _writable_folder(default_build_dirs(site))
+        except InputError:  # nothing can be written: nothing to guard
+            return contextlib.nullcontext()
+    folder = Path(folder)
+    return exclusive_lock(
+        folder.parent / f".{folder.name}.lock",
+        f"build-site of {site.name}",
+        BUILD_LOCK_WAIT_S if wait_s is None else wait_s,
+    )
+
+
+def remove_build_leftovers(folder: Path) -> None:
+    """Clean up after builds that were killed, in and beside `folder` (build lock held).
+
+    What a killed build had moved into its staging folder is put back first: the whole
+    previous build when it was killed between publishing's two renames, else the survey and
+    detectors it was carrying over (they are keyed by their own content, so any build of the
+    site may hold them). Then every staging folder is removed.
+    """
+    folder = Path(folder)
+    name = glob.escape(folder.name)
+    leftovers = sorted(folder.parent.glob(f".partial-{name}-*"))
+    for leftover in leftovers if not folder.exists() else []:
+        previous = leftover / folder.name  # where core.store.publish moves the old build
+        if _read_manifest(previous) is not None:
+            os.replace(previous, folder)
+            log.info("restored the build that an interrupted rebuild had moved away")
+            break
+    for leftover in leftovers if folder.is_dir() else []:
+        for source in (leftover, leftover / folder.name):
+            for item in [source / "detectors", *source.glob("survey-*")]:
+                if item.is_dir() and not (folder / item.name).exists():
+                    os.replace(item, folder / item.name)
+    removed = [
+        *remove_staging_leftovers(folder.parent, folder.name),
+        *remove_staging_leftovers(folder),
+        *remove_staging_leftovers(folder / "detectors"),
+    ]
+    if removed:
+        log.info("removed what interrupted builds left: %s", ", ".join(map(str, removed)))
 
 
 def _keep_vision_products(old: Path, new: Path) -> None:

@@ -32,7 +32,12 @@ class DetectorStage(Stage):
             "paper 7.3: ROIs below this confidence (1 - p_background) are dropped",
             range="0..1",
         ),
-        Setting("schedule", "compass", 'start frames by camera turn; "every": all frames (slow)'),
+        Setting(
+            "schedule",
+            "compass",
+            'start frames by camera turn; "every": all frames (slow)',
+            range="compass|every",
+        ),
         Setting(
             "turn_fraction",
             0.5,

@@ -141,10 +141,11 @@ def cases(tmp: Path, built: Path) -> dict[str, list[str]]:
         "locate", str(video), str(write_compass(tmp / "long.csv", 121.0)), "--site", built_s,
         "--work", str(tmp / "run-long"),
     ]  # fmt: skip
-    rows = (64 * 2**20 - 16) // ROW_BYTES - 100  # just inside the 64 MB limit
+    rows = (16 * 2**20 - 16) // ROW_BYTES - 100  # just inside the 16 MB limit
     big_log = write_compass(tmp / "huge.csv", rows / 100.0)
-    found[f"compass log {big_log.stat().st_size / 2**20:.1f} MB (limit 64)"] = [
-        "locate", str(video), str(big_log), "--site", built_s, "--work", str(tmp / "run-log"),
+    short = write_mjpeg(tmp / "short.avi", (320, 240), 90, 30)
+    found[f"compass log {big_log.stat().st_size / 2**20:.1f} MB (limit 16)"] = [
+        "locate", str(short), str(big_log), "--site", built_s, "--work", str(tmp / "run-log"),
     ]  # fmt: skip
     return found
 

@@ -195,7 +195,7 @@ def test_compass_logs_that_never_end_or_are_too_large_are_refused(tmp_path):
     with big.open("wb") as fh:  # sparse: no disk used
         fh.write(b"t_s,heading_deg\n0,1\n")
         fh.truncate(MAX_COMPASS_BYTES + 1)
-    with pytest.raises(InputError, match="compass logs are read up to 64 MB"):
+    with pytest.raises(InputError, match="compass logs are read up to 16 MB"):
         read_compass(big)
 
 

@@ -36,8 +36,9 @@ DEFAULT_COVER_TOLERANCE_S = 0.05
 # down) turns some 20 deg in 0.5 s. Wider gaps mean a broken log, such as milliseconds
 # written under a seconds header (readings "20 s" apart).
 MAX_READING_GAP_S = 0.5
-# Sensor Logger's Orientation.csv is about 17 kB per second at 100 Hz: an hour fits.
-MAX_COMPASS_BYTES = 64 * 2**20
+# Sensor Logger's Orientation.csv is about 17 kB per second at 100 Hz: 16 MB is a quarter of
+# an hour. The rows are held as text while parsed: 64 MB took 0.95 GB (worst_inputs.py).
+MAX_COMPASS_BYTES = 16 * 2**20
 # A camera axis this close to vertical has no useful horizontal direction (orientation format).
 _MIN_HORIZONTAL = math.sin(math.radians(10.0))
 
@@ -246,7 +247,7 @@ def _read_csv(path: Path, where: str) -> tuple[list[str], list[list[str]], list[
     if path.is_file() and path.stat().st_size > MAX_COMPASS_BYTES:
         raise InputError(
             f"{where} is {path.stat().st_size / 2**20:.0f} MB; compass logs are read up to "
-            f"{MAX_COMPASS_BYTES // 2**20} MB (an hour of 100 Hz orientation)"
+            f"{MAX_COMPASS_BYTES // 2**20} MB (a quarter of an hour at 100 Hz)"
         )
     try:
         with path.open(newline="", encoding="utf-8-sig") as fh:

@@ -297,8 +297,8 @@ VIDEO = [
     case("locate-video-zero-frames", lambda i: i.locate(i.written_video("zero.mp4", 0)), 2, "zero.mp4"),
     case("locate-video-one-frame", lambda i: i.locate(i.written_video("one.mp4", 1)), 2, "a sweep needs at least 1 s"),
     case("locate-video-shorter-than-1s", lambda i: i.locate(i.written_video("short.mp4", 10)), 2, "short.mp4 is 0.30 s long"),
-    case("locate-video-is-a-png", lambda i: i.locate(i.image("photo.png")), 2, "photo.png has no frames"),
-    case("locate-video-png-renamed-mp4", lambda i: i.locate(i.image("photo.mp4")), 2, "photo.mp4 has no frames"),
+    case("locate-video-is-a-png", lambda i: i.locate(i.image("photo.png")), 2, "photo.png has a single frame"),
+    case("locate-video-png-renamed-mp4", lambda i: i.locate(i.image("photo.mp4")), 2, "photo.mp4 has a single frame"),
 ]
 
 COMPASS = [

@@ -44,3 +44,79 @@ def test_bad_video_files_are_input_errors(tmp_path):
     (tmp_path / "text.mp4").write_text("hello")
     with pytest.raises(InputError, match="cannot be read"):
         VideoSource(tmp_path / "text.mp4")
+
+
+# -- containers as phones and browsers write them (issue 13) -------------------------------
+
+
+def _encode(path, codec, pts_ms, size=(320, 240), live=False, **codec_options):
+    """A clip whose frames show their index as grey level (a red band on top), with the
+    given presentation times, written by PyAV (it has the encoders OpenCV's writer lacks)."""
+    import fractions
+
+    import av
+
+    with av.open(str(path), "w", options={"live": "1"} if live else {}) as out:
+        stream = out.add_stream(codec, rate=30, options=codec_options)
+        stream.width, stream.height, stream.pix_fmt = *size, "yuv420p"
+        stream.codec_context.time_base = fractions.Fraction(1, 1000)
+        for n, t in enumerate(pts_ms):
+            image = np.full((size[1], size[0], 3), 2 * n, np.uint8)
+            image[: size[1] // 4] = (0, 0, 255)
+            frame = av.VideoFrame.from_ndarray(image, format="bgr24")
+            frame.pts, frame.time_base = t, fractions.Fraction(1, 1000)
+            for packet in stream.encode(frame):
+                out.mux(packet)
+        for packet in stream.encode():
+            out.mux(packet)
+    return path
+
+
+def _rotate_90(path, rotated):
+    """A copy of an .mov/.mp4 whose track header says "show it turned 90 degrees clockwise",
+    as a phone held upright writes it (the tkhd display matrix; PyAV cannot set it)."""
+    import struct
+
+    data = bytearray(path.read_bytes())
+    box = data.find(b"tkhd")
+    assert data[box + 4] == 0  # version 0: 32-bit times
+    matrix = box + 4 + 4 + 5 * 4 + 8 + 8
+    data[matrix : matrix + 36] = struct.pack(">9i", 0, 0x10000, 0, -0x10000, 0, 0, 0, 0, 1 << 30)
+    rotated.write_bytes(bytes(data))
+    return rotated
+
+
+def test_a_browser_webm_without_a_duration_reads_with_its_real_frame_times(tmp_path):
+    """MediaRecorder's WebM has no duration: OpenCV's frame count is garbage, and the times
+    are irregular (a variable frame rate); the demuxer reads them as they are."""
+    pts_ms = [0, 30, 70, 100, 140, 170, 210, 240, 290, 320]
+    pts_ms = [t + 330 * k for k in range(5) for t in pts_ms]  # 50 frames over 1.6 s
+    video = VideoSource(_encode(tmp_path / "sweep.webm", "libvpx", pts_ms, live=True))
+    assert video.info.frame_count == 50
+    np.testing.assert_allclose(video.frame_times(), np.array(pts_ms) / 1000, atol=1e-6)
+    frames = list(video.frames())
+    assert [i for i, _, _ in frames] == list(range(50))
+    assert frames[7][1] == pytest.approx(0.240)
+
+
+def test_frame_times_of_a_clip_with_b_frames_are_in_presentation_order(tmp_path):
+    from sweeploc_cli.models.video_source import container_frame_times
+
+    pts_ms = [round(n * 1000 / 30) for n in range(40)]
+    path = _encode(tmp_path / "b.mp4", "libx264", pts_ms, bf="3")
+    video = VideoSource(path)
+    demuxed = container_frame_times(path, 100)
+    np.testing.assert_allclose(demuxed, np.array(pts_ms) / 1000, atol=1e-3)
+    np.testing.assert_allclose(demuxed, video._grabbed_times(), atol=1e-6)  # as OpenCV says
+
+
+def test_a_rotated_phone_hevc_mov_comes_out_upright(tmp_path):
+    pts_ms = [round(n * 1000 / 30) for n in range(30)]
+    flat = _encode(tmp_path / "flat.mov", "libx265", pts_ms, **{"x265-params": "log-level=0"})
+    video = VideoSource(_rotate_90(flat, tmp_path / "IMG_0001.MOV"))
+    assert (video.info.width, video.info.height) == (240, 320)  # portrait, as it was held
+    _, _, first = next(video.frames())
+    assert first.shape == (320, 240, 3)
+    # The band on top of the sensor image is on the right once turned clockwise.
+    assert first[:, -40:, 2].mean() > 200 and first[:, :40, 2].mean() < 50
+    assert len(video.frame_times()) == 30

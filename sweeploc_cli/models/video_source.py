@@ -71,8 +71,18 @@ class VideoSource:
             capture.release()
         if not np.isfinite(fps) or fps <= 0:
             raise InputError(f"video {self.path} has no frame rate in its container")
+        if count <= 0 or count > 10 * MAX_CLIP_FRAMES:
+            # No usable count in the header: a browser's WebM or a fragmented MP4 has no
+            # duration (OpenCV then reports 0 or garbage); the demuxer counts the frames.
+            times = container_frame_times(self.path, MAX_CLIP_FRAMES + 1)
+            count = 0 if times is None else len(times)
         if count <= 0:
             raise InputError(f"video {self.path} has no frames")
+        if count == 1:
+            raise InputError(
+                f"video {self.path} has a single frame; a sweep needs at least 1 s of video "
+                "(6-8 s is best)"
+            )
         if count > MAX_CLIP_FRAMES or count / fps > MAX_CLIP_S:
             raise InputError(
                 f"video {self.path} has {count} frames over {count / fps:.0f} s; a query clip "
@@ -91,16 +101,13 @@ class VideoSource:
         """Each frame's presentation time in seconds, from the container.
 
         Phones often record at a variable frame rate, so index / fps can drift from the
-        compass clock; this reads the real timestamps once (a decode-free `grab` pass).
+        compass clock; this reads the real timestamps once, by demuxing alone (PyAV, a few
+        ms), or where that fails by OpenCV's `grab` pass (which decodes every frame).
         """
         if self._times is None:
-            capture = cv2.VideoCapture(str(self.path))
-            times = []
-            try:
-                while len(times) <= MAX_CLIP_FRAMES and capture.grab():  # a header can lie
-                    times.append(capture.get(cv2.CAP_PROP_POS_MSEC) / 1000.0)
-            finally:
-                capture.release()
+            times = container_frame_times(self.path, MAX_CLIP_FRAMES + 1)
+            if times is None:
+                times = self._grabbed_times()
             if len(times) > MAX_CLIP_FRAMES:
                 raise InputError(
                     f"video {self.path} has more than {MAX_CLIP_FRAMES:,} frames although its "
@@ -120,6 +127,16 @@ class VideoSource:
             self._times = times
         return self._times
 
+    def _grabbed_times(self) -> list[float]:
+        capture = cv2.VideoCapture(str(self.path))
+        times: list[float] = []
+        try:
+            while len(times) <= MAX_CLIP_FRAMES and capture.grab():  # a header can lie
+                times.append(capture.get(cv2.CAP_PROP_POS_MSEC) / 1000.0)
+        finally:
+            capture.release()
+        return times
+
     def frame_time(self, index) -> np.ndarray:
         """Time (s) of frame `index` (scalar or array); past the last frame, extrapolated."""
         times = self.frame_times()
@@ -137,6 +154,7 @@ class VideoSource:
     ) -> Iterator[tuple[int, float, np.ndarray]]:
         """(index, t_s, BGR frame) in order; only `indices` when given (others are skipped)."""
         wanted = None if indices is None else set(int(i) for i in indices)
+        self.frame_times()  # the real frame count (a header may have none)
         last = self.info.frame_count - 1 if wanted is None else max(wanted, default=-1)
         capture = cv2.VideoCapture(str(self.path))
         try:
@@ -165,3 +183,32 @@ class VideoSource:
                     h.update(block)
             self._digest = h.hexdigest()
         return self._digest
+
+
+def container_frame_times(path: Path, limit: int) -> np.ndarray | None:
+    """Every video frame's presentation time (s, from the stream's start), read from the
+    container's packets without decoding them (PyAV); at most `limit` of them.
+
+    None when PyAV cannot demux the file or a packet has no timestamp: the caller then asks
+    OpenCV. Times are sorted (B-frames arrive out of presentation order) and counted from the
+    stream's start time, as OpenCV's CAP_PROP_POS_MSEC is.
+    """
+    import av  # here, not at the top: importing it costs about 0.1 s
+
+    try:
+        with av.open(str(path)) as container:
+            stream = container.streams.video[0]
+            pts: list[int] = []
+            for packet in container.demux(stream):
+                if packet.size == 0:  # the flush packet at the end
+                    continue
+                if packet.pts is None:
+                    return None
+                pts.append(packet.pts)
+                if len(pts) >= limit:
+                    break
+            start = stream.start_time if stream.start_time is not None else min(pts, default=0)
+            base = float(stream.time_base)
+    except (av.FFmpegError, IndexError, ValueError, OSError):
+        return None
+    return (np.sort(np.asarray(pts, np.int64)) - start) * base

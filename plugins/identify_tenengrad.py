@@ -176,7 +176,9 @@ def _read_rois(ctx, arrays, detector, chosen) -> tuple[np.ndarray, np.ndarray]:
     """(sharpness of every ROI, probs of every ROI), reading each needed frame once, in order.
 
     Without a detector the probabilities are the track's; with one, the chosen rows are
-    re-scored by its classify (the other rows keep the track's).
+    re-scored by its classify (the other rows keep the track's). The pixels come from what
+    the track stage kept (ctx.roi_pixels) where that holds every region needed; other frames
+    are decoded.
     """
     frame_index, boxes = arrays["frame_index"], arrays["box_xywh"]
     sharpness = np.zeros(len(frame_index))
@@ -185,19 +187,60 @@ def _read_rois(ctx, arrays, detector, chosen) -> tuple[np.ndarray, np.ndarray]:
     by_frame: dict[int, list[int]] = {}
     for row, frame in enumerate(frame_index):
         by_frame.setdefault(int(frame), []).append(row)
-    for index, _, image in ctx.frames(sorted(by_frame)):
-        gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
-        h, w = gray.shape
-        for row in by_frame[index]:
-            x, y, bw, bh = boxes[row]
-            x0, y0 = max(0, int(round(x))), max(0, int(round(y)))
-            x1, y1 = min(w, int(round(x + bw))), min(h, int(round(y + bh)))
-            if x1 > x0 and y1 > y0:
-                sharpness[row] = tenengrad(gray[y0:y1, x0:x1])
-        rows = [r for r in by_frame[index] if r in rescore]
-        if rows:
-            probs[rows] = detector.classify(image, boxes[rows])
+    size = (ctx.camera.width, ctx.camera.height)
+    scored: list[list[int]] = []  # the rows of each frame handed to the classifier
+
+    def frames_to_rescore():
+        """Each needed frame once, in order: its ROIs' sharpness, then its rows to re-score."""
+        for index, image, (ox, oy) in _frame_pixels(ctx, by_frame, boxes, rescore, detector):
+            gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+            for row in by_frame[index]:
+                x, y, bw, bh = boxes[row]  # the box in frame pixels, cut to the frame
+                x0, y0 = max(0, int(round(x))), max(0, int(round(y)))
+                x1, y1 = min(size[0], int(round(x + bw))), min(size[1], int(round(y + bh)))
+                if x1 > x0 and y1 > y0:
+                    sharpness[row] = tenengrad(gray[y0 - oy : y1 - oy, x0 - ox : x1 - ox])
+            rows = [r for r in by_frame[index] if r in rescore]
+            if rows:
+                scored.append(rows)
+                yield image, boxes[rows] - np.array([ox, oy, 0, 0], np.float32)
+
+    if detector is None:
+        for _ in frames_to_rescore():
+            pass
+        return sharpness, probs
+    results = detector.classify_batch(frames_to_rescore())  # fills `scored` as it reads
+    for rows, rescored in zip(scored, results, strict=True):
+        probs[rows] = rescored
     return sharpness, probs
+
+
+def _frame_pixels(ctx, by_frame, boxes, rescore, detector):
+    """(index, pixels, origin) for each frame of `by_frame` in order: the region the track
+    stage kept when it holds the boxes and what classify reads, else the decoded frame."""
+    size = (ctx.camera.width, ctx.camera.height)
+    kept, missing = {}, []
+    for index, rows in sorted(by_frame.items()):
+        regions = [np.column_stack([boxes[rows, :2], boxes[rows, :2] + boxes[rows, 2:]])]
+        classified = [r for r in rows if r in rescore]
+        needed = detector.pixels_needed(boxes[classified]) if classified else None
+        found = None
+        if not classified or needed is not None:
+            regions += [] if needed is None else [needed]
+            found = ctx.roi_pixels.region(index, np.concatenate(regions), size)
+        if found is None:
+            missing.append(index)
+        else:
+            kept[index] = found
+    decoded = ctx.frames(missing) if missing else iter(())
+    for index in sorted(by_frame):
+        if index in kept:
+            origin, pixels = kept[index]
+            yield index, pixels, origin
+        else:
+            decoded_index, _, image = next(decoded)
+            assert decoded_index == index
+            yield index, image, (0, 0)
 
 
 def _eta(probs: np.ndarray, sharpness: np.ndarray, combine: str) -> np.ndarray:

@@ -69,6 +69,7 @@ class KcfTracker(Stage):
             settings,
             (ctx.camera.width, ctx.camera.height),
             RotationMotion(ctx.camera.focal_px, ctx.camera.cx),
+            on_final=ctx.roi_pixels.keep,  # identify reads them instead of decoding again
         )
         last_detection = max(by_frame, default=-1)
         if by_frame:

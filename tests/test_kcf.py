@@ -253,3 +253,53 @@ def test_read_ahead_keeps_order_passes_errors_and_stops_its_source():
 
     with pytest.raises(InputError, match="truncated"):
         list(read_ahead(broken()))
+
+
+def test_on_final_gets_each_frame_once_in_order_with_every_box_it_keeps():
+    """The pixels identify needs are handed over as frames leave the backtracking window:
+    by then no box of theirs can change (issue 13, one decode pass)."""
+    images, headings, boxes = sweep_clip(frames=30, x0=172, speed=4)
+    finals = []
+    tracker = BidirectionalKcfTracker(
+        KcfSettings(max_backtrack_frames=8),
+        (CAMERA.width, CAMERA.height),
+        MOTION,
+        on_final=lambda index, image, found: finals.append((index, image.shape, found.copy())),
+    )
+    for index, (image, heading) in enumerate(zip(images, headings, strict=True)):
+        tracker.push(index, image, heading, [(0, boxes[25])] if index == 25 else [])
+    result = tracker.finish()
+    tracker.finish()  # a second finish hands nothing over again
+    indices = [index for index, _, _ in finals]
+    assert indices == sorted(set(indices))
+    assert all(shape == images[0].shape for _, shape, _ in finals)  # full resolution
+    given = {index: found for index, _, found in finals}
+    for frame, box in zip(result.frame_index, result.box_xywh, strict=True):
+        assert any(np.allclose(box, b) for b in given[int(frame)]), frame
+
+
+def test_identify_reads_the_pixels_track_kept_as_it_would_decode_them(rendered):
+    """identify on what track=kcf kept gives the artifact it gives from decoded frames, and
+    decodes nothing; with nothing kept (a rerun alone) it decodes the frames itself."""
+    registry = stage_registry()
+    if "kcf" not in registry.names("track"):
+        registry.register(KcfTracker)
+    clip = rendered / "clip"
+    selection = resolve_selection(registry, {"detect": "oracle", "track": "kcf"})
+    kinds = ("detect", "track", "identify")
+    runs = []
+    for keep in (True, False):
+        ctx = open_context(Query(rendered / "tiny", clip / "video.mp4", clip / "compass.csv"))
+        if not keep:
+            ctx.roi_pixels.keep = lambda *args: None
+        reads = []
+        frames = ctx.video.frames
+        ctx.video.frames = lambda indices=None, f=frames, r=reads: r.append(indices) or f(indices)
+        result = run_pipeline(ctx, selection, None, registry, kinds=kinds)
+        runs.append((result.artifacts["identify"], reads, len(ctx.roi_pixels)))
+    (kept, kept_reads, held), (decoded, decoded_reads, _) = runs
+    assert held > 0 and kept_reads == [None]  # track's pass only
+    assert len(decoded_reads) == 2  # track's, then identify's own
+    assert kept.data == decoded.data
+    for name in decoded.arrays:
+        np.testing.assert_array_equal(kept.arrays[name], decoded.arrays[name])

@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING, Any, TypeVar
 import numpy as np
 
 from sweeploc_cli.geometry.camera import Intrinsics
+from sweeploc_cli.models.roi_pixels import RoiPixels
 
 if TYPE_CHECKING:
     from sweeploc_cli.models.compass import CompassTrack
@@ -55,7 +56,9 @@ class StageContext:
     video: a `VideoSource` (frame times, sequential frames); compass: a `CompassTrack`;
     camera: the query camera's `Intrinsics` (the site's default scaled to the video size);
     prior: an optional `Prior`; video_path: the query video, for stages that read files
-    beside it (only the oracle does); resources: what the site's stages loaded once.
+    beside it (only the oracle does); resources: what the site's stages loaded once;
+    roi_pixels: the regions around tracked boxes that the track stage kept as it decoded
+    the clip, for identify (models/roi_pixels.py).
     """
 
     site: Site
@@ -66,6 +69,7 @@ class StageContext:
     prior: Prior | None = None
     video_path: Path | None = None
     resources: Resources = field(default_factory=Resources)
+    roi_pixels: RoiPixels = field(default_factory=RoiPixels)
 
     def frames(
         self, indices: Iterable[int] | None = None

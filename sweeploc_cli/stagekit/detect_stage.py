@@ -191,6 +191,12 @@ class DatabaseSubset(LandmarkDetector):
     def classify(self, frame_bgr, boxes_xywh):
         return self._mask(self.detector.classify(frame_bgr, boxes_xywh))
 
+    def pixels_needed(self, boxes_xywh):
+        return self.detector.pixels_needed(boxes_xywh)
+
+    def classify_batch(self, frames_and_boxes):
+        return [self._mask(p) for p in self.detector.classify_batch(frames_and_boxes)]
+
 
 def detector_for(ctx, detect_artifact):
     """The detector that made `detect_artifact` (with its landmark database), or None (the

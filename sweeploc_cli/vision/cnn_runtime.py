@@ -17,13 +17,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from sweeploc_cli.vision.cnn_crops import extract_crops, nms
+from sweeploc_cli.vision.cnn_crops import crop_regions, extract_crops, nms
 from sweeploc_cli.vision.detector import LandmarkDetector, empty_detections
 from sweeploc_cli.vision.onnx_net import OnnxNet
 
 HEAT, LEFT = 0, 1
 LOCATOR_ONNX = "cnn_locator.onnx"
 CLASSIFIER_ONNX = "cnn_classifier.onnx"
+CLASSIFY_BATCH = 64  # crops per classifier call in classify_batch
 
 
 def onnx_folder(weights: Path) -> Path:
@@ -192,6 +193,35 @@ class TwoStageCnn(LandmarkDetector):
             return np.zeros((0, self.num_classes), np.float32)
         crops = extract_crops(frame_bgr, boxes, self.crop_size, self.crop_margin)
         return self.classifier_probs(crops)
+
+    def pixels_needed(self, boxes_xywh: np.ndarray) -> np.ndarray:
+        """Each crop's region, plus the border that extract_crops' area averaging reads
+        (about one output pixel) and one pixel for the bilinear warp."""
+        regions = crop_regions(boxes_xywh, self.crop_margin)
+        out_h, out_w = self.crop_size
+        border_x = (regions[:, 2] - regions[:, 0]) / out_w + 2
+        border_y = (regions[:, 3] - regions[:, 1]) / out_h + 2
+        return regions + np.stack([-border_x, -border_y, border_x, border_y], 1)
+
+    def classify_batch(self, frames_and_boxes) -> list[np.ndarray]:
+        """The crops of every frame, scored in batches of CLASSIFY_BATCH: per crop about 30%
+        cheaper than one call per frame (1-3 boards each) with cv2.dnn on 2 cores."""
+        counts, crops = [], []
+        for frame, boxes in frames_and_boxes:
+            boxes = np.asarray(boxes, np.float32).reshape(-1, 4)
+            counts.append(len(boxes))
+            if len(boxes):
+                crops.append(extract_crops(frame, boxes, self.crop_size, self.crop_margin))
+        if not crops:
+            return [np.zeros((0, self.num_classes), np.float32) for _ in counts]
+        stacked = np.concatenate(crops)
+        probs = np.concatenate(
+            [
+                self.classifier_probs(stacked[i : i + CLASSIFY_BATCH])
+                for i in range(0, len(stacked), CLASSIFY_BATCH)
+            ]
+        )
+        return np.split(probs, np.cumsum(counts)[:-1])
 
 
 class OnnxCnnDetector(TwoStageCnn):

@@ -19,7 +19,7 @@ from __future__ import annotations
 import importlib
 import importlib.util
 from abc import ABC, abstractmethod
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from typing import Protocol
 
 import numpy as np
@@ -80,6 +80,20 @@ class LandmarkDetector(ABC):
     @abstractmethod
     def classify(self, frame_bgr: np.ndarray, boxes_xywh: np.ndarray) -> np.ndarray:
         """Probabilities (B, K+1) float32 for the given boxes, without running detection."""
+
+    def pixels_needed(self, boxes_xywh: np.ndarray) -> np.ndarray | None:
+        """The image regions (B, 4) x0, y0, x1, y1 that `classify` reads for these boxes, or
+        None when it may read anywhere (then a caller holding only part of the frame must
+        decode it whole)."""
+        return None
+
+    def classify_batch(
+        self, frames_and_boxes: Iterable[tuple[np.ndarray, np.ndarray]]
+    ) -> list[np.ndarray]:
+        """`classify` over many frames, one result per (frame, boxes) in order. A detector
+        with a network scores them together (one batch is cheaper than many small ones);
+        each frame is used as it arrives and need not be kept."""
+        return [self.classify(frame, boxes) for frame, boxes in frames_and_boxes]
 
 
 class BuildProgress(Protocol):

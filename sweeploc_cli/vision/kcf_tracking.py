@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import cv2
@@ -77,6 +78,7 @@ class _Frame:
     index: int
     image: np.ndarray  # BGR, downscaled by `scale`: pyramid level 0
     heading_deg: float
+    full: np.ndarray | None = None  # the full-resolution frame, while `on_final` wants it
     _coarser: list[np.ndarray] = field(default_factory=list, repr=False)
 
     def level(self, n: int) -> np.ndarray:
@@ -329,7 +331,17 @@ class TrackResult:
 class BidirectionalKcfTracker:
     """Feed frames in time order with `push`, then `finish` for the ROI sequences."""
 
-    def __init__(self, settings: KcfSettings, frame_size_px: tuple[int, int], motion):
+    def __init__(
+        self,
+        settings: KcfSettings,
+        frame_size_px: tuple[int, int],
+        motion,
+        on_final: Callable[[int, np.ndarray, np.ndarray], None] | None = None,
+    ):
+        """on_final(index, full frame, boxes (B, 4)): called once per frame, in order, when
+        no box of it can change any more (it has left the backtracking window), with every
+        box any sequence holds there; the stage keeps the pixels identify will need."""
+        self.on_final = on_final
         self.settings = settings
         self.size = frame_size_px
         self.motion = motion
@@ -349,10 +361,15 @@ class BidirectionalKcfTracker:
             raise ValueError("frames must arrive in increasing index order")
         self._last_index = index
         self.stats.frames_read += 1
-        frame = _Frame(index, self._downscale(image), float(heading_deg))
+        full = image if self.on_final is not None else None
+        frame = _Frame(index, self._downscale(image), float(heading_deg), full)
         self._advance(frame)
         if len(detections):
             self._take_detections(frame, list(detections))
+        if self.window.maxlen == 0:
+            self._finalise(frame)
+        elif len(self.window) == self.window.maxlen:
+            self._finalise(self.window[0])  # about to leave the window
         self.window.append(frame)
         oldest = self.window[0].index if self.window else index
         for stale in [f for f in self.rois_at if f < oldest]:
@@ -360,6 +377,8 @@ class BidirectionalKcfTracker:
 
     def finish(self) -> TrackResult:
         self.active = []
+        for frame in self.window:
+            self._finalise(frame)  # once: it drops the frame's full-resolution pixels
         rows = [
             (seq, frame, box, det)
             for seq, frames in self.rois.items()
@@ -374,6 +393,14 @@ class BidirectionalKcfTracker:
             detection=np.array([r[3] for r in rows], np.int32),
             stats=self.stats,
         )
+
+    def _finalise(self, frame: _Frame) -> None:
+        if self.on_final is None or frame.full is None:
+            return
+        boxes = [rois[frame.index][0] for rois in self.rois.values() if frame.index in rois]
+        if boxes:
+            self.on_final(frame.index, frame.full, np.array(boxes, np.float64).reshape(-1, 4))
+        frame.full = None
 
     # -- steps --------------------------------------------------------------------------------
 

@@ -164,6 +164,8 @@ def main() -> int:
             code, *_ = run(["build-site", str(built), "--sweeps", "2000", "--detector", "sift"])
             if code:
                 raise SystemExit("build-site of the tiny site failed")
+        for output in [*tmp.glob("run-*"), *tmp.glob("sim-*")]:  # outputs of an earlier run
+            shutil.rmtree(output)
         print(f"{'case':44} {'exit':>4} {'peak MB':>8} {'wall s':>7}  first line")
         for name, command in cases(tmp, built).items():
             if args.only and not any(word in name for word in args.only):

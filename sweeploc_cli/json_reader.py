@@ -26,11 +26,39 @@ class JsonFileError(ValueError):
 
 
 def parse_json(text: str | bytes) -> Any:
-    """json.loads, with too-deep nesting reported as a ValueError."""
+    """json.loads, with too-deep nesting reported as a ValueError, integers beyond 18 digits
+    read as floats (10**400 is valid JSON, and math.isfinite raises OverflowError on it; as a
+    float it is inf, which every number check refuses), and text that is not Unicode (a lone
+    surrogate such as "\\ud800", valid JSON, which no file name or output can encode) refused.
+    """
     try:
-        return json.loads(text)
+        value = json.loads(text, parse_int=_integer)
     except RecursionError:
         raise JsonNestingError("nested too deeply (more than about 1,000 levels)") from None
+    _check_unicode(value)
+    return value
+
+
+def _integer(digits: str) -> int | float:
+    return int(digits) if len(digits.lstrip("-")) <= 18 else float(digits)
+
+
+def _check_unicode(value: Any) -> None:
+    """ValueError at the first string (or key) with a lone surrogate; iterative, so a deep
+    (but parsable) structure cannot overflow the stack."""
+    pending = [value]
+    while pending:
+        item = pending.pop()
+        if isinstance(item, str):
+            try:
+                item.encode("utf-8")
+            except UnicodeEncodeError:
+                raise ValueError(f"text {item[:40]!r} is not valid Unicode") from None
+        elif isinstance(item, dict):
+            pending.extend(item.keys())
+            pending.extend(item.values())
+        elif isinstance(item, list):
+            pending.extend(item)
 
 
 def read_json_bytes(path: str | Path) -> bytes:

@@ -24,6 +24,16 @@ def safe_file_name(text: str) -> str:
     return f"{cleaned}-{hashlib.sha256(text.encode()).hexdigest()[:12]}"
 
 
+def file_name_problem(text: str) -> str | None:
+    """Why `text` cannot be a path here, or None: a NUL character (the OS refuses it with a
+    ValueError), or a name in it longer than 255 bytes (ENAMETOOLONG from every call)."""
+    if "\x00" in text:
+        return "contains a NUL character"
+    if any(len(part.encode("utf-8", "surrogateescape")) > 255 for part in re.split(r"[/\\]", text)):
+        return "has a name longer than 255 bytes"
+    return None
+
+
 def inside(folder: Path, path: Path) -> bool:
     """Whether `path`, written relative to `folder` or absolute, names a place inside it.
 

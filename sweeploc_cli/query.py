@@ -14,7 +14,7 @@ from sweeploc_cli.core.registry import compass_formats
 from sweeploc_cli.errors import InputError
 from sweeploc_cli.geometry.camera import Intrinsics
 from sweeploc_cli.models.compass import read_compass
-from sweeploc_cli.models.site import Site, load_site
+from sweeploc_cli.models.site import MAX_COORDINATE_M, Site, load_site
 from sweeploc_cli.models.site_build import SiteBuild
 from sweeploc_cli.models.video_source import VideoSource
 from sweeploc_cli.sitebuild.tables import load_site_build
@@ -105,6 +105,11 @@ def check_prior(site: Site, prior: Prior) -> None:
     values = (prior.x, prior.y, prior.radius_m)
     if not all(math.isfinite(v) for v in values) or prior.radius_m <= 0:
         raise InputError(f"--prior {prior.x},{prior.y},{prior.radius_m}: need finite X,Y and R > 0")
+    if max(abs(v) for v in values) > MAX_COORDINATE_M:  # shapely overflows near 1e308
+        raise InputError(
+            f"--prior {prior.x:g},{prior.y:g},{prior.radius_m:g}: X, Y and R must be within "
+            f"+-{MAX_COORDINATE_M:g} m"
+        )
     gap = shapely.distance(site.accessible_area, shapely.Point(prior.x, prior.y))
     if gap > prior.radius_m:
         raise InputError(

@@ -80,7 +80,7 @@ def check_forced_kinds(kinds: Iterable[str]) -> None:
 
 def checked_setting(cls: type[Stage], key: str, value: Any) -> Any:
     """The value of a --set, checked against the stage's declared setting (type and range)."""
-    where = f"--set {cls.kind}.{key}"
+    where = f"--set {cls.kind}.{key if key.isprintable() else repr(key)}"
     declared = {s.name: s for s in cls.settings}
     if key not in declared:
         known = ", ".join(sorted(declared)) or "none"

@@ -13,7 +13,7 @@ from pathlib import Path
 
 from sweeploc_cli.errors import InputError
 from sweeploc_cli.json_reader import read_json_file
-from sweeploc_cli.paths import inside, safe_file_name
+from sweeploc_cli.paths import file_name_problem, inside, safe_file_name
 
 SCHEMA = "sweeploc.dataset"
 SUPPORTED_VERSIONS = (1,)
@@ -48,7 +48,13 @@ class Truth:
         frames = raw.get("frames")
         if frames is not None and not isinstance(frames, list):
             raise ValueError("frames must be a list")
-        width = (raw.get("camera") or {}).get("size_px", [None])[0]
+        camera = raw.get("camera") or {}
+        if not isinstance(camera, dict):
+            raise ValueError("camera must be an object")
+        size = camera.get("size_px")
+        width = size[0] if isinstance(size, list) and len(size) == 2 else None
+        if width is not None and not (isinstance(width, int) and width > 0):
+            raise ValueError("camera.size_px must be [width, height] in pixels")
         return cls((float(xy[0]), float(xy[1])), sequence, frames, width)
 
 
@@ -111,7 +117,7 @@ def load_dataset(root: Path, site=None, limit: int | None = None) -> Dataset:
         raise InputError(f"{index} is not a SweepLoc data set (schema must be {SCHEMA!r})")
     if raw.get("schema_version", 1) not in SUPPORTED_VERSIONS:
         raise InputError(
-            f"{index} has schema_version {raw.get('schema_version')}; this sweeploc reads "
+            f"{index} has schema_version {raw.get('schema_version')!r}; this sweeploc reads "
             f"{', '.join(map(str, SUPPORTED_VERSIONS))}"
         )
     entries = raw.get("queries")
@@ -134,9 +140,16 @@ def _query(root: Path, n: int, entry) -> DatasetQuery:
     if not isinstance(entry, dict):
         entry = {}
     qid = str(entry.get("id") or f"#{n}")
-    folder = root / str(entry.get("path") or safe_file_name(qid))
-    files = {k: folder / str(entry.get(k) or default) for k, default in DEFAULT_FILES.items()}
+    names = {k: str(entry.get(k) or "") for k in ("path", *DEFAULT_FILES)}
+    bad_name = next(((k, p) for k, v in names.items() if (p := file_name_problem(v))), None)
+    if bad_name:  # no such file can exist: every OS call on it would raise
+        names = {}
+    folder = root / (names.get("path") or safe_file_name(qid))
+    files = {k: folder / (names.get(k) or default) for k, default in DEFAULT_FILES.items()}
     query = DatasetQuery(qid, folder, files["video"], files["compass"], files["truth"])
+    if bad_name:
+        query.problem = f"query {qid}: its {bad_name[0]} {bad_name[1]}"
+        return query
     if not entry.get("id"):
         query.problem = f"entry {n} of dataset.json has no id"
     for path in (folder, *files.values()):  # a data set reads only what lies inside it

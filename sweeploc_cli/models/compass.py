@@ -39,6 +39,9 @@ MAX_READING_GAP_S = 0.5
 # Sensor Logger's Orientation.csv is about 17 kB per second at 100 Hz: 16 MB is a quarter of
 # an hour. The rows are held as text while parsed: 64 MB took 0.95 GB (worst_inputs.py).
 MAX_COMPASS_BYTES = 16 * 2**20
+# No log value is bigger (epoch nanoseconds are about 1.8e18); near 1e308, differences and
+# squares overflow numpy.
+MAX_COMPASS_VALUE = 1e19
 # A camera axis this close to vertical has no useful horizontal direction (orientation format).
 _MIN_HORIZONTAL = math.sin(math.radians(10.0))
 
@@ -92,6 +95,8 @@ def float_columns(header: list[str], rows: list[list[str]], *names: str) -> list
                 raise CompassValueError(i, f"{name} {text!r} is not a number") from None
             if not math.isfinite(value):
                 raise CompassValueError(i, f"{name} is {text!r}, not a finite number")
+            if abs(value) > MAX_COMPASS_VALUE:
+                raise CompassValueError(i, f"{name} {text!r} is beyond +-{MAX_COMPASS_VALUE:g}")
             out[k, i] = value
     return list(out)
 
@@ -234,6 +239,11 @@ def read_compass(
         )
     _check_times(t_s, line_numbers, where)
     _check_degrees(heading, where)
+    if np.any(np.diff(t_s + offset_s) <= 0):  # e.g. 1e-15 s apart, then offset by 100 s
+        raise InputError(
+            f"{where}: two readings are too close to tell apart once --compass-offset-s "
+            f"{offset_s:g} is added"
+        )
     log.debug("%s: %d readings, format %s", where, len(t_s), fmt.name)
     return CompassTrack(
         t_s + offset_s, heading, source=path, format_name=fmt.name, offset_s=offset_s

@@ -19,7 +19,7 @@ from shapely.validation import explain_validity
 
 from sweeploc_cli.errors import SiteError
 from sweeploc_cli.json_reader import JsonFileError, read_json_file
-from sweeploc_cli.paths import inside
+from sweeploc_cli.paths import file_name_problem, inside
 
 SCHEMA = "sweeploc.site"
 SCHEMA_VERSION = 1
@@ -484,6 +484,10 @@ class _SiteParser:
             rel = raw.get("path")
             if not isinstance(rel, str):
                 self.problem(f"{where}.path", "must be a path relative to the site folder")
+                return None
+            bad_name = file_name_problem(rel)
+            if bad_name:
+                self.problem(f"{where}.path", f"{rel[:60]!r} {bad_name}")
                 return None
             if Path(rel).is_absolute() or not inside(self.folder, self.folder / rel):
                 # a site pack reads only its own files (issue 12, finding 12)

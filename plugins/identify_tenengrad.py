@@ -191,16 +191,17 @@ def _read_rois(ctx, arrays, detector, chosen) -> tuple[np.ndarray, np.ndarray]:
     scored: list[list[int]] = []  # the rows of each frame handed to the classifier
 
     def frames_to_rescore():
-        """Each needed frame once, in order: its ROIs' sharpness, then its rows to re-score."""
-        for index, image, (ox, oy) in _frame_pixels(ctx, by_frame, boxes, rescore, detector):
+        """Each needed frame's pixels once, in order: its ROIs' sharpness, then the rows to
+        re-score (per kept region of the frame, or for the whole decoded frame)."""
+        for image, (ox, oy), group in _pixel_groups(ctx, by_frame, boxes, rescore, detector):
             gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
-            for row in by_frame[index]:
+            for row in group:
                 x, y, bw, bh = boxes[row]  # the box in frame pixels, cut to the frame
                 x0, y0 = max(0, int(round(x))), max(0, int(round(y)))
                 x1, y1 = min(size[0], int(round(x + bw))), min(size[1], int(round(y + bh)))
                 if x1 > x0 and y1 > y0:
                     sharpness[row] = tenengrad(gray[y0 - oy : y1 - oy, x0 - ox : x1 - ox])
-            rows = [r for r in by_frame[index] if r in rescore]
+            rows = [r for r in group if r in rescore]
             if rows:
                 scored.append(rows)
                 yield image, boxes[rows] - np.array([ox, oy, 0, 0], np.float32)
@@ -215,32 +216,39 @@ def _read_rois(ctx, arrays, detector, chosen) -> tuple[np.ndarray, np.ndarray]:
     return sharpness, probs
 
 
-def _frame_pixels(ctx, by_frame, boxes, rescore, detector):
-    """(index, pixels, origin) for each frame of `by_frame` in order: the region the track
-    stage kept when it holds the boxes and what classify reads, else the decoded frame."""
+def _pixel_groups(ctx, by_frame, boxes, rescore, detector):
+    """(pixels, origin, rows) in frame order: a region the track stage kept, with the rows it
+    holds (their box, and what classify reads for a row to re-score), or the decoded frame
+    with all its rows when some row is not held."""
     size = (ctx.camera.width, ctx.camera.height)
-    kept, missing = {}, []
+    plans: dict[int, list | None] = {}
     for index, rows in sorted(by_frame.items()):
-        regions = [np.column_stack([boxes[rows, :2], boxes[rows, :2] + boxes[rows, 2:]])]
-        classified = [r for r in rows if r in rescore]
-        needed = detector.pixels_needed(boxes[classified]) if classified else None
-        found = None
-        if not classified or needed is not None:
-            regions += [] if needed is None else [needed]
+        groups: dict[int, tuple] = {}
+        for row in rows:
+            box = boxes[row : row + 1]
+            regions = [np.column_stack([box[:, :2], box[:, :2] + box[:, 2:]])]
+            if row in rescore:
+                needed = detector.pixels_needed(box)
+                if needed is None:
+                    groups = {}
+                    break
+                regions.append(needed)
             found = ctx.roi_pixels.region(index, np.concatenate(regions), size)
-        if found is None:
-            missing.append(index)
-        else:
-            kept[index] = found
+            if found is None:
+                groups = {}
+                break
+            groups.setdefault(id(found[1]), (found, []))[1].append(row)
+        plans[index] = list(groups.values()) or None
+    missing = [index for index, plan in plans.items() if plan is None]
     decoded = ctx.frames(missing) if missing else iter(())
-    for index in sorted(by_frame):
-        if index in kept:
-            origin, pixels = kept[index]
-            yield index, pixels, origin
-        else:
+    for index, plan in plans.items():
+        if plan is None:
             decoded_index, _, image = next(decoded)
             assert decoded_index == index
-            yield index, image, (0, 0)
+            yield image, (0, 0), by_frame[index]
+        else:
+            for (origin, pixels), rows in plan:
+                yield pixels, origin, rows
 
 
 def _eta(probs: np.ndarray, sharpness: np.ndarray, combine: str) -> np.ndarray:

@@ -24,3 +24,16 @@ def test_regions_past_the_frame_edge_are_held_by_pixels_that_reach_it():
     assert pixels.region(0, [[180, 80, 230, 140]], (200, 100)) is not None
     pixels.keep(1, image, [])  # no box: nothing kept
     assert len(pixels) == 1
+
+
+def test_boards_far_apart_keep_two_small_regions_and_overlapping_ones_one():
+    image = np.zeros((100, 400, 3), np.uint8)
+    pixels = RoiPixels()
+    pixels.keep(0, image, [[20, 40, 20, 10], [340, 40, 20, 10]])  # far apart
+    (left, _), a = pixels.region(0, [[20, 40, 40, 50]], (400, 100))
+    (right, _), b = pixels.region(0, [[340, 40, 360, 50]], (400, 100))
+    assert left == 2 and right == 322 and a.shape[1] + b.shape[1] < 120  # not the whole width
+    assert pixels.region(0, [[20, 40, 40, 50], [340, 40, 360, 50]], (400, 100)) is None
+    pixels.keep(1, image, [[20, 40, 20, 10], [45, 40, 20, 10]])  # their margins overlap
+    (origin, joined) = pixels.region(1, [[20, 40, 65, 50]], (400, 100))
+    assert origin == (2, 27) and joined.shape[1] == 83 - 2

@@ -364,3 +364,19 @@ def test_a_survey_photo_too_big_is_one_line(tmp_path):
     image = SurveyImage(path, 8000, 8000, np.zeros((0, 4)), np.zeros(0, int))
     with pytest.raises(InputError, match="more than 50 million pixels"):
         image.read()
+
+
+def test_opencv_says_nothing_of_its_own_about_a_broken_logo(tmp_path):
+    """In a shell, OpenCV's C++ logger printed "[ERROR:0] ... readHeader IHDR chunk shall be
+    first" on stderr beside validate-site's report (run_cli cannot see C-level output)."""
+    from helpers import run_cli_subprocess, write_site
+
+    raw = json.loads((TINY_SITE / "site.json").read_text())
+    site = write_site(tmp_path / "site", raw)
+    (site / "bad.png").write_bytes(b"\x89PNG\r\n\x1a\nJUNKJUNK")
+    raw["landmarks"][0]["logo"] = {"source": "image", "path": "bad.png"}
+    (site / "site.json").write_text(json.dumps(raw))
+    result = run_cli_subprocess("validate-site", site)
+    assert result.returncode == 1
+    assert "cannot read image 'bad.png'" in result.stdout
+    assert result.stderr == ""

@@ -12,6 +12,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+import sweeploc_cli.models.opencv_logs  # noqa: F401 - OpenCV's own lines off stderr
+
 
 def brand_icon(slug: str):
     """The simple-icons entry for `slug`, or None if the pack has no such brand."""

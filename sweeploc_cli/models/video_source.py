@@ -7,7 +7,6 @@ by frame, and a long clip is never held decoded in memory.
 from __future__ import annotations
 
 import hashlib
-import os
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -15,11 +14,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+import sweeploc_cli.models.opencv_logs  # noqa: F401 - FFmpeg's own lines off stderr
 from sweeploc_cli.errors import InputError
-
-# FFmpeg prints its own complaint ("moov atom not found") on the process's stderr before our
-# one-line error; OpenCV reads this when it first opens a file. Set it to 32 to see them.
-os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
 
 
 @dataclass(frozen=True)

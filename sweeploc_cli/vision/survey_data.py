@@ -13,6 +13,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+import sweeploc_cli.models.opencv_logs  # noqa: F401 - OpenCV's own lines off stderr
 from sweeploc_cli.errors import InputError
 from sweeploc_cli.json_reader import parse_json, read_json_bytes
 

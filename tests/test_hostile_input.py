@@ -380,3 +380,13 @@ def test_opencv_says_nothing_of_its_own_about_a_broken_logo(tmp_path):
     assert result.returncode == 1
     assert "cannot read image 'bad.png'" in result.stdout
     assert result.stderr == ""
+
+
+def test_a_stage_kind_with_a_newline_is_quoted_in_its_one_line(built_tiny_site, tiny_clip):
+    """Found by the long fuzz run: `--set 'a\\nb.seed=1'` split the error over two lines."""
+    result = run_cli(
+        "locate", tiny_clip / "video.mp4", tiny_clip / "compass.csv", "--site", built_tiny_site,
+        "--set", "a\nb.seed=1",
+    )  # fmt: skip
+    assert result.returncode == 2
+    assert "--set 'a\\nb'.*: unknown stage kind" in one_error_line(result)

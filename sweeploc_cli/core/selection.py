@@ -62,7 +62,9 @@ def resolve_selection(
             names[kind] = default_stage(registry, kind, build)
     for kind, conf in (settings or {}).items():
         if kind not in KINDS:
-            raise InputError(f"--set {kind}.*: unknown stage kind; choose from {', '.join(KINDS)}")
+            raise InputError(
+                f"--set {_shown(kind)}.*: unknown stage kind; choose from {', '.join(KINDS)}"
+            )
         if kind not in kinds:
             raise InputError(f"--set {kind}.*: this command does not run a {kind} stage")
         cls = registry.get(kind, names[kind])
@@ -75,12 +77,14 @@ def check_forced_kinds(kinds: Iterable[str]) -> None:
     """--force KIND names stage kinds; anything else is a usage error listing them."""
     for kind in kinds:
         if kind not in KINDS:
-            raise InputError(f"--force {kind}: unknown stage kind; choose from {', '.join(KINDS)}")
+            raise InputError(
+                f"--force {_shown(kind)}: unknown stage kind; choose from {', '.join(KINDS)}"
+            )
 
 
 def checked_setting(cls: type[Stage], key: str, value: Any) -> Any:
     """The value of a --set, checked against the stage's declared setting (type and range)."""
-    where = f"--set {cls.kind}.{key if key.isprintable() else repr(key)}"
+    where = f"--set {cls.kind}.{_shown(key)}"
     declared = {s.name: s for s in cls.settings}
     if key not in declared:
         known = ", ".join(sorted(declared)) or "none"
@@ -111,3 +115,9 @@ def default_stage(registry: StageRegistry, kind: str, build: SiteBuild | None = 
 
     best = max(rank(c) for c in candidates)
     return next(c.name for c in candidates if rank(c) == best)
+
+
+def _shown(text: str) -> str:
+    """A name from the command line as an error line shows it: quoted if it holds a newline
+    or another unprintable character, so the message stays one line."""
+    return text if text.isprintable() else repr(text)

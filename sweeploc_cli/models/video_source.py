@@ -67,11 +67,12 @@ class VideoSource:
             capture.release()
         if not np.isfinite(fps) or fps <= 0:
             raise InputError(f"video {self.path} has no frame rate in its container")
+        demuxed = None
         if count <= 0 or count > 10 * MAX_CLIP_FRAMES:
             # No usable count in the header: a browser's WebM or a fragmented MP4 has no
             # duration (OpenCV then reports 0 or garbage); the demuxer counts the frames.
-            times = container_frame_times(self.path, MAX_CLIP_FRAMES + 1)
-            count = 0 if times is None else len(times)
+            demuxed = container_frame_times(self.path, MAX_CLIP_FRAMES + 1)
+            count = 0 if demuxed is None else len(demuxed)
         if count <= 0:
             raise InputError(f"video {self.path} has no frames")
         if count == 1:
@@ -92,6 +93,7 @@ class VideoSource:
         self.info = VideoInfo(float(fps), count, *size)
         self._digest: str | None = None
         self._times: np.ndarray | None = None
+        self._demuxed = demuxed  # frame_times uses them rather than demuxing again
 
     def frame_times(self) -> np.ndarray:
         """Each frame's presentation time in seconds, from the container.
@@ -101,7 +103,9 @@ class VideoSource:
         ms), or where that fails by OpenCV's `grab` pass (which decodes every frame).
         """
         if self._times is None:
-            times = container_frame_times(self.path, MAX_CLIP_FRAMES + 1)
+            times = self._demuxed
+            if times is None:
+                times = container_frame_times(self.path, MAX_CLIP_FRAMES + 1)
             if times is None:
                 times = self._grabbed_times()
             if len(times) > MAX_CLIP_FRAMES:

@@ -21,7 +21,32 @@ from sweeploc_cli.core.context import Prior
 from sweeploc_cli.models import site as site_model
 from sweeploc_cli.site_runtime import Location, PathLike, Settings, Site, Stages, open_site
 
-__all__ = ["Location", "Site", "open_site", "build_site", "evaluate", "Prior"]
+__all__ = [
+    "Location",
+    "Site",
+    "open_site",
+    "load_site_pack",
+    "clip_duration_s",
+    "build_site",
+    "evaluate",
+    "Prior",
+]
+
+
+# -- looking before opening --------------------------------------------------------------------
+
+
+def load_site_pack(path: PathLike) -> site_model.Site:
+    """The site pack alone (site.json, checked), without its build: what a server lists."""
+    return site_model.load_site(path)
+
+
+def clip_duration_s(video: PathLike) -> float:
+    """The time of a video's last frame, from its container (nothing is decoded but the
+    first frame); an InputError for a file that is not a readable video."""
+    from sweeploc_cli.models.video_source import VideoSource
+
+    return VideoSource(video).last_frame_s
 
 
 # -- offline ---------------------------------------------------------------------------------

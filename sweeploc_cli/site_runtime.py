@@ -274,6 +274,15 @@ class Site:
             check_prior(self.model, prior)
         return self.run(ctx, selection, None, kinds=kinds, upstream={"identify": identify})
 
+    def load_stages(self, stages: Stages | None = None, settings: Settings | None = None) -> None:
+        """Load what the chosen stages read from the build (the detectors) now, so that the
+        first `locate` is as warm as the later ones (a server does this as it starts)."""
+        selection = self.selection(stages, settings)
+        ctx = StageContext(site=self.model, build=self.build)
+        ctx.resources = self.resources
+        for kind in KINDS:
+            selection.stage(self.registry, kind).load(ctx)
+
     def check_inputs(
         self, ctx: StageContext, selection: Selection, kinds: Iterable[str] = KINDS
     ) -> None:

@@ -29,6 +29,7 @@ ALLOWED = {
     "site_runtime": {"geometry", "models", "core", "sitebuild", "query", "plot"},
     "evaluate": {"geometry", "models", "core", "sitebuild", "site_runtime", "plot"},
     "api": {"models", "core", "sitebuild", "site_runtime", "evaluate"},
+    "serve": {"core", "api"},
     "cli": {
         "geometry",
         "models",
@@ -42,6 +43,7 @@ ALLOWED = {
         "site_runtime",
         "evaluate",
         "api",
+        "serve",
     },  # fmt: skip
     "__main__": {"cli"},
     "__init__": {"core"},  # re-exports hookimpl for plugins

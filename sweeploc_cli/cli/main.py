@@ -1,6 +1,6 @@
 """The `sweeploc` command line: the group, its global options, and `main`, which turns every
 expected failure into one line on stderr and an exit code. The commands live in one module per
-group (sites, simulation, pipeline, eval, demo); they parse arguments, call the library, and
+group (sites, simulation, pipeline, eval, demo, serve); they parse arguments, call the library, and
 print results to stdout (or JSON with --json), logs and progress to stderr."""
 
 from __future__ import annotations
@@ -65,10 +65,10 @@ def main(argv=None) -> None:
 
 
 def _register_commands() -> None:
-    from sweeploc_cli.cli import demo, pipeline, simulation, sites
+    from sweeploc_cli.cli import demo, pipeline, serve, simulation, sites
     from sweeploc_cli.cli import eval as evaluation
 
-    for group in (sites, simulation, pipeline, evaluation, demo):
+    for group in (sites, simulation, pipeline, evaluation, demo, serve):
         group.register(cli)
 
 

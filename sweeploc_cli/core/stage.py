@@ -93,6 +93,11 @@ class Stage:
         """Build what the stage shares across queries (e.g. an image database) once, before a
         batch such as `eval` starts its workers. `ctx` has the site and its build only."""
 
+    def load(self, ctx: StageContext) -> None:
+        """Load what `run` reads from the site's build (a detector) into `ctx.resources`
+        ahead of the first query, so that a server's first answer is already warm. `ctx` has
+        the site, its build and the site's resources only."""
+
     def run(self, ctx: StageContext, upstream: dict[str, Artifact]) -> Artifact:
         raise NotImplementedError
 

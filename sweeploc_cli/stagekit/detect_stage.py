@@ -92,6 +92,9 @@ class DetectorStage(Stage):
         chosen = set(rng.choice(len(landmark_ids), count, replace=False).tolist())
         return [lm for i, lm in enumerate(landmark_ids) if i in chosen]
 
+    def load(self, ctx) -> None:
+        self._loaded_detector(ctx)
+
     def _loaded_detector(self, ctx):
         from sweeploc_cli.vision.detector import family as family_module
 

@@ -1,0 +1,205 @@
+"""Where the server's queries run: a bounded pool of worker processes, each with every served
+site (its tables and detectors) loaded once, so one slow query never holds up another or the
+event loop that answers the health check.
+
+At most `workers + queue` queries are admitted at once; the next one is told to come back
+later (429). A slot is freed when its worker finishes, not when the client gives up, so the
+bound holds even for a query whose answer came too late to send.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import os
+import signal
+import time
+from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass, field
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+from sweeploc_cli import api
+from sweeploc_cli.core.executors import init_worker
+from sweeploc_cli.errors import InputError
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class LocateJob:
+    """One query for a worker: files in the request's private folder, options checked."""
+
+    site: str
+    video: str
+    compass: str
+    max_clip_s: float
+    compass_offset_s: float = 0.0
+    prior: tuple[float, float, float] | None = None
+    hfov_deg: float | None = None
+
+
+@dataclass
+class Reply:
+    """A worker's answer: the location JSON (200), or an error status, code and message."""
+
+    status: int
+    body: dict[str, Any] = field(default_factory=dict)
+    code: str = ""
+    message: str = ""
+
+
+# -- inside a worker process ---------------------------------------------------------------
+
+_sites: dict[str, api.Site] = {}
+_unusable: dict[str, str] = {}
+
+
+def _start_worker(folders: dict[str, str], threads: int) -> None:
+    """Open every site and load its detectors, once for the worker's life."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the server's to handle
+    init_worker(threads)
+    for name, folder in folders.items():
+        try:
+            site = api.open_site(folder)
+            site.load_stages()
+            _sites[name] = site
+        except InputError as exc:  # not built, or a damaged build: listed, never served
+            _unusable[name] = str(exc)
+
+
+def _ready() -> tuple[int, dict[str, str]]:
+    """This worker's pid and the sites it could not open (with why)."""
+    return os.getpid(), dict(_unusable)
+
+
+def _locate(job: LocateJob) -> Reply:
+    site = _sites.get(job.site)
+    if site is None:
+        return Reply(503, code="site_unusable", message=f"site {job.site} is not built")
+    try:
+        duration = api.clip_duration_s(job.video)
+        if duration > job.max_clip_s:
+            return Reply(
+                422,
+                code="clip_too_long",
+                message=f"the clip is {duration:.1f} s long; this server takes up to "
+                f"{job.max_clip_s:g} s (a sweep takes 6-8 s)",
+            )
+        where = site.locate(
+            job.video,
+            job.compass,
+            compass_offset_s=job.compass_offset_s,
+            prior=job.prior,
+            hfov_deg=job.hfov_deg,
+        )
+    except InputError as exc:
+        return Reply(422, code="bad_input", message=str(exc))
+    except Exception:  # a bug, not the visitor's fault: logged here, never sent
+        log.exception("locate failed on site %s", job.site)
+        return Reply(500, code="internal", message="the server failed on this query")
+    return Reply(200, body=where.as_dict())
+
+
+# -- in the server process -----------------------------------------------------------------
+
+
+class Busy(Exception):
+    """Every worker is busy and the queue is full; `retry_after_s` is a fair guess."""
+
+    def __init__(self, retry_after_s: int):
+        super().__init__(f"the server is busy; try again in {retry_after_s} s")
+        self.retry_after_s = retry_after_s
+
+
+class WorkerPool:
+    """`workers` processes and a queue of `queue` more queries; see the module docstring."""
+
+    def __init__(self, sites: dict[str, Path], workers: int, queue: int, threads: int):
+        self.sites = {name: str(Path(folder).resolve()) for name, folder in sites.items()}
+        self.workers, self.capacity, self.threads = workers, workers + queue, threads
+        self.admitted = 0
+        self.unusable: dict[str, str] = {}
+        self.pids: set[int] = set()
+        self._seconds_per_query = 1.0  # a running mean, for Retry-After
+        self._executor: ProcessPoolExecutor | None = None
+
+    # -- life --------------------------------------------------------------------------
+
+    def start(self) -> None:
+        """Start every worker and wait until each has loaded the sites."""
+        self._executor = ProcessPoolExecutor(
+            max_workers=self.workers,
+            mp_context=get_context("spawn"),  # a fork would copy the event loop's threads
+            initializer=_start_worker,
+            initargs=(self.sites, self.threads),
+        )
+        # One call per worker: the pool starts a process for each call while none is idle.
+        for ready in [self._executor.submit(_ready) for _ in range(self.workers)]:
+            pid, unusable = ready.result()
+            self.pids.add(pid)
+            self.unusable.update(unusable)
+
+    def stop(self) -> None:
+        if self._executor is not None:
+            self._executor.shutdown(wait=True, cancel_futures=True)
+            self._executor = None
+
+    # -- queries -----------------------------------------------------------------------
+
+    @property
+    def queued(self) -> int:
+        return max(0, self.admitted - self.workers)
+
+    def admit(self) -> None:
+        """Take a slot for one query, or raise Busy (the caller answers 429)."""
+        if self.admitted >= self.capacity:
+            waiting = self.queued + 1
+            raise Busy(max(1, math.ceil(self._seconds_per_query * waiting / self.workers)))
+        self.admitted += 1
+
+    def release(self) -> None:
+        self.admitted -= 1
+
+    async def locate(self, job: LocateJob, timeout_s: float) -> Reply:
+        """Run an admitted job; its slot is released when the worker is done with it."""
+        loop = asyncio.get_running_loop()
+        started = time.perf_counter()
+        try:
+            future: Future = self._running_executor().submit(_locate, job)
+        except BrokenProcessPool:
+            self.release()
+            self._restart()
+            return Reply(503, code="restarting", message="the server's workers are restarting")
+
+        def finished(_: Future) -> None:
+            loop.call_soon_threadsafe(self._finished, time.perf_counter() - started)
+
+        future.add_done_callback(finished)
+        try:
+            return await asyncio.wait_for(asyncio.shield(asyncio.wrap_future(future)), timeout_s)
+        except TimeoutError:
+            return Reply(504, code="timeout", message=f"no answer within {timeout_s:g} s")
+        except BrokenProcessPool:  # a worker died (out of memory, a crash in a library)
+            log.error("a worker process died; restarting the pool")
+            self._restart()
+            return Reply(503, code="restarting", message="the server's workers are restarting")
+
+    def _finished(self, seconds: float) -> None:
+        self.release()
+        self._seconds_per_query += 0.2 * (seconds - self._seconds_per_query)
+
+    def _running_executor(self) -> ProcessPoolExecutor:
+        if self._executor is None:
+            raise BrokenProcessPool("the pool is stopped")
+        return self._executor
+
+    def _restart(self) -> None:
+        old, self._executor = self._executor, None
+        if old is not None:
+            old.shutdown(wait=False, cancel_futures=True)
+        self.pids.clear()
+        self.start()

@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install test lint format demo bench bench-pipeline clean
+.PHONY: install test test-browser lint format demo bench bench-pipeline clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -19,6 +19,12 @@ install: $(STAMP)
 test: $(STAMP)
 	# one worker per core; a test module stays on one worker, so its fixtures are built once
 	$(BIN)/python -m pytest -q -n auto --dist loadfile
+
+# the phone page end to end in headless Chromium (Debian's chromium package: .ci/run installs
+# it), on the food plaza (built once, about 15 min; then reused)
+test-browser: $(STAMP)
+	$(BIN)/sweeploc build-site site_packs/food_plaza
+	$(BIN)/python -m pytest -q -m browser tests/test_phone_page.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -2,16 +2,24 @@
 its status and a JSON error (no trace, no path); the pool bounds the work; uploads vanish."""
 
 import json
+import shutil
 import socket
+import ssl
+import subprocess
+import sys
 import threading
 import time
 import xml.etree.ElementTree as ET
 
+import httpx2
 import pytest
 from fastapi.testclient import TestClient
+from helpers import TINY_SITE, run_cli_subprocess
 
+from sweeploc_cli.errors import InputError
 from sweeploc_cli.models.site import load_site
 from sweeploc_cli.serve.app import ServeConfig, create_app, scrub
+from sweeploc_cli.serve.heading_log import write_compass_csv
 from sweeploc_cli.serve.workers import WorkerPool
 
 LOCATE = "/v1/sites/tiny/locate"
@@ -251,3 +259,139 @@ def test_messages_lose_their_paths():
     names = {"/tmp/sweeploc-upload-x/video.mp4": "sweep.mp4", "/tmp/sweeploc-upload-x": "upload"}
     message = "video /tmp/sweeploc-upload-x/video.mp4 cannot be read; see /srv/sites/a/build"
     assert scrub(message, names) == "video sweep.mp4 cannot be read; see build"
+
+
+# -- the page's heading log ----------------------------------------------------------------
+
+
+def test_a_heading_log_becomes_a_compass_csv(tmp_path):
+    log = {
+        "schema": "sweeploc.browser_headings",
+        "schema_version": 1,
+        "source": "deviceorientationabsolute",
+        "samples": [[0.5, 370.0], [-0.2, 10.0], [0.5, 11.0], [1.0, -5.0]],
+        "timing": {"method": "capture time", "nested": {"no": 1}, "period_ms": 33.3},
+    }
+    notes = write_compass_csv(json.dumps(log).encode(), tmp_path / "c.csv")
+    rows = (tmp_path / "c.csv").read_text().split()
+    assert rows == ["t_s,heading_deg", "-0.200000,10.0000", "0.500000,10.0000", "1.000000,355.0000"]
+    assert notes == {
+        "source": "deviceorientationabsolute",
+        "samples": 3,
+        "timing": {"method": "capture time", "period_ms": 33.3},
+    }
+
+
+HEAD = b'"schema": "sweeploc.browser_headings", "schema_version": 1'
+
+
+@pytest.mark.parametrize(
+    ("log", "words"),
+    [
+        (b"not json", "not valid JSON"),
+        (b'{"schema": "other"}', "sweeploc.browser_headings"),
+        (b'{"schema": "sweeploc.browser_headings", "schema_version": 2}', "schema_version 2"),
+        (b"{" + HEAD + b', "samples": []}', "no samples"),
+        (b"{" + HEAD + b', "samples": [[1]]}', "[t_s, heading_deg]"),
+        (b"{" + HEAD + b', "samples": [[1, 1e999]]}', "finite"),
+        (b"{" + HEAD + b', "samples": [[true, 1]]}', "finite"),
+        (b"{" + HEAD + b', "samples": [[9999, 1]]}', "an hour"),
+    ],
+)
+def test_a_bad_heading_log_is_one_clear_line(tmp_path, log, words):
+    with pytest.raises(InputError, match="heading log up.json") as refused:
+        write_compass_csv(log, tmp_path / "c.csv", "up.json")
+    assert words in str(refused.value) and "\n" not in str(refused.value)
+    assert not (tmp_path / "c.csv").exists()
+
+
+# -- the command ---------------------------------------------------------------------------
+
+
+def free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+def test_serve_over_https_with_the_documented_certificate(sift_tiny_site, tmp_path):
+    """docs/serve.md's openssl recipe, for 127.0.0.1, and `serve --certfile --keyfile`."""
+
+    def openssl(*args):
+        subprocess.run(["openssl", *args], cwd=tmp_path, check=True, capture_output=True)
+
+    openssl(
+        "req",
+        "-x509",
+        "-newkey",
+        "rsa:2048",
+        "-nodes",
+        "-days",
+        "825",
+        "-subj",
+        "/CN=SweepLoc local CA",
+        "-keyout",
+        "ca.key",
+        "-out",
+        "ca.crt",
+    )
+    openssl(
+        "req",
+        "-newkey",
+        "rsa:2048",
+        "-nodes",
+        "-subj",
+        "/CN=127.0.0.1",
+        "-keyout",
+        "server.key",
+        "-out",
+        "server.csr",
+    )
+    (tmp_path / "san.txt").write_text("subjectAltName=IP:127.0.0.1\nextendedKeyUsage=serverAuth\n")
+    openssl("x509", "-req", "-in", "server.csr", "-CA", "ca.crt", "-CAkey", "ca.key",
+            "-CAcreateserial", "-days", "825", "-extfile", "san.txt",
+            "-out", "server.crt")  # fmt: skip
+    port = free_port()
+    server = subprocess.Popen(
+        [sys.executable, "-m", "sweeploc_cli", "serve", "--site", str(sift_tiny_site),
+         "--port", str(port), "--workers", "1", "--certfile", str(tmp_path / "server.crt"),
+         "--keyfile", str(tmp_path / "server.key")],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+    )  # fmt: skip
+    trusted = ssl.create_default_context(cafile=str(tmp_path / "ca.crt"))
+    try:
+        deadline = time.monotonic() + 60
+        while True:
+            try:
+                health = httpx2.get(f"https://127.0.0.1:{port}/healthz", verify=trusted)
+                break
+            except httpx2.TransportError:
+                assert server.poll() is None and time.monotonic() < deadline
+                time.sleep(0.2)
+        assert health.json()["status"] == "ok"
+        with pytest.raises(httpx2.TransportError):  # plain HTTP is not answered
+            httpx2.get(f"http://127.0.0.1:{port}/healthz")
+    finally:
+        server.terminate()
+        try:
+            out, err = server.communicate(timeout=20)
+        except subprocess.TimeoutExpired:
+            server.kill()
+            out, err = server.communicate()
+            raise AssertionError(err.decode()[-3000:]) from None
+    assert out == b"", "stdout is for results; the server's log goes to stderr"
+    assert b"GET /healthz" in err
+
+
+def test_serve_refuses_what_it_cannot_serve(tmp_path):
+    unbuilt = tmp_path / "tiny"
+    shutil.copytree(TINY_SITE, unbuilt, ignore=shutil.ignore_patterns("build"))
+    for args, words in [
+        (["--site", str(unbuilt)], "no site can be served"),
+        (["--site", str(unbuilt), "--certfile", "x.pem"], "--certfile and --keyfile go together"),
+        (["--site", str(tmp_path / "nowhere")], "nowhere"),
+    ]:
+        result = run_cli_subprocess("serve", *args, "--port", str(free_port()))
+        assert result.returncode == 2, result.stderr
+        assert words in result.stderr and "Traceback" not in result.stderr
+        assert len(result.stderr.strip().splitlines()) == 1, result.stderr

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import os
 import re
+import signal
 from pathlib import Path
 
 import click
+from rich.markup import escape
 
 from sweeploc_cli.cli.common import load_site_or_fail, stderr
 from sweeploc_cli.errors import InputError
@@ -66,6 +68,12 @@ def register(cli: click.Group) -> None:
 @click.option(
     "--cors", "cors", multiple=True, metavar="ORIGIN", help="Allow this origin (repeatable)."
 )
+@click.option(
+    "--keep-uploads",
+    type=click.Path(path_type=Path, file_okay=False),
+    default=None,
+    help="Keep a copy of every query's video, compass log and answer here (off by default).",
+)
 @click.option("--certfile", type=click.Path(path_type=Path, dir_okay=False), default=None)
 @click.option("--keyfile", type=click.Path(path_type=Path, dir_okay=False), default=None)
 def serve_cmd(
@@ -80,6 +88,7 @@ def serve_cmd(
     timeout_s,
     upload_timeout_s,
     cors,
+    keep_uploads,
     certfile,
     keyfile,
 ) -> None:
@@ -96,6 +105,7 @@ def serve_cmd(
     import uvicorn
 
     from sweeploc_cli.serve.app import ServeConfig, create_app
+    from sweeploc_cli.serve.workers import WorkerPool
 
     cores = os.cpu_count() or 1
     workers = workers or cores
@@ -109,22 +119,69 @@ def serve_cmd(
         upload_timeout_s=upload_timeout_s,
         timeout_s=timeout_s,
         cors=list(cors),
+        keep_uploads=_writable(keep_uploads),
     )
-    scheme = "https" if certfile else "http"
-    stderr.print(
-        f"sweeploc serve: {', '.join(config.sites)} on {scheme}://{host}:{port}/ "
-        f"({workers} workers; Ctrl-C stops)",
-        highlight=False,
+    pool = WorkerPool(
+        {name: site.folder for name, site in config.sites.items()},
+        config.workers,
+        config.queue,
+        config.threads,
     )
-    uvicorn.run(
-        create_app(config),
-        host=host,
-        port=port,
-        ssl_certfile=None if certfile is None else str(certfile),
-        ssl_keyfile=None if keyfile is None else str(keyfile),
-        log_level="info",
-        timeout_graceful_shutdown=5,
-    )
+    # SIGTERM before uvicorn sets its own handler (while the workers load) stops cleanly too
+    signal.signal(signal.SIGTERM, _interrupted)
+    try:
+        pool.start()  # before listening: a site that cannot be served is said now, not per query
+        _check_usable(config.sites, pool.unusable)
+        scheme = "https" if certfile else "http"
+        stderr.print(
+            f"sweeploc serve: {', '.join(config.sites)} on {scheme}://{host}:{port}/ "
+            f"({workers} workers; Ctrl-C stops)",
+            highlight=False,
+        )
+        uvicorn.run(
+            create_app(config, pool),
+            host=host,
+            port=port,
+            ssl_certfile=None if certfile is None else str(certfile),
+            ssl_keyfile=None if keyfile is None else str(keyfile),
+            log_level="info",
+            log_config=_log_config(),
+            timeout_graceful_shutdown=5,
+        )
+    finally:
+        pool.stop()
+
+
+def _interrupted(signum, frame) -> None:
+    raise KeyboardInterrupt
+
+
+def _check_usable(sites: dict, unusable: dict[str, str]) -> None:
+    """Refuse to serve when no site is built; warn for each one that is not."""
+    if len(unusable) == len(sites):
+        first = next(iter(unusable.values()))
+        raise InputError(f"no site can be served: {first}")
+    for name, why in unusable.items():
+        stderr.print(f"[yellow]Warning:[/] site {name} is listed but not served: {escape(why)}")
+
+
+def _log_config() -> dict:
+    """uvicorn's logging, with its access lines on stderr too (stdout is for results)."""
+    import copy
+
+    from uvicorn.config import LOGGING_CONFIG
+
+    config = copy.deepcopy(LOGGING_CONFIG)
+    config["handlers"]["access"]["stream"] = "ext://sys.stderr"
+    return config
+
+
+def _writable(folder: Path | None) -> Path | None:
+    if folder is None:
+        return None
+    from sweeploc_cli.core.files import ensure_writable_dir
+
+    return ensure_writable_dir(folder)
 
 
 def _load_sites(paths) -> dict:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 import re
+import time
 from contextlib import asynccontextmanager
 from dataclasses import dataclass, field
 from importlib import resources
@@ -27,7 +28,7 @@ from starlette.exceptions import HTTPException
 from sweeploc_cli.errors import InputError
 from sweeploc_cli.serve.heading_log import is_heading_log, write_compass_csv
 from sweeploc_cli.serve.plan_svg import plan_svg, view_box
-from sweeploc_cli.serve.uploads import UploadError, receive_upload, upload_folder
+from sweeploc_cli.serve.uploads import UploadError, keep_upload, receive_upload, upload_folder
 from sweeploc_cli.serve.workers import Busy, LocateJob, Reply, WorkerPool
 
 log = logging.getLogger(__name__)
@@ -61,6 +62,7 @@ class ServeConfig:
     timeout_s: float = 30.0
     cors: list[str] = field(default_factory=list)
     upload_dir: Path | None = None  # where the private upload folders go (default: TMPDIR)
+    keep_uploads: Path | None = None  # a copy of every query's files and answer goes here
 
 
 def create_app(config: ServeConfig, pool: WorkerPool | None = None) -> FastAPI:
@@ -190,7 +192,11 @@ def _add_routes(app: FastAPI, config: ServeConfig, pool: WorkerPool) -> None:
                 )
                 job, notes = _job(site, upload, config)
                 admitted = False  # from here the pool releases the slot when its worker is done
+                received = time.perf_counter()
                 reply = await pool.locate(job, config.timeout_s)
+                answered = time.perf_counter()
+                if config.keep_uploads is not None:
+                    keep_upload(upload, reply, config.keep_uploads)
         except UploadError as exc:
             raise ApiError(exc.status, exc.code, str(exc)) from None
         except InputError as exc:
@@ -198,7 +204,10 @@ def _add_routes(app: FastAPI, config: ServeConfig, pool: WorkerPool) -> None:
         finally:
             if admitted:
                 pool.release()
-        return _answer(reply, upload, notes)
+        response = _answer(reply, upload, notes)
+        # the time from the end of the upload to the answer, for clients and benchmarks
+        response.headers["Server-Timing"] = f"locate;dur={1000 * (answered - received):.1f}"
+        return response
 
 
 def _site_entry(name: str, site, pool: WorkerPool) -> dict:

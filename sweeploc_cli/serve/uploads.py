@@ -9,9 +9,11 @@ Content-Length, and the whole folder goes when the request ends, whatever happen
 from __future__ import annotations
 
 import asyncio
+import json
 import re
 import shutil
 import tempfile
+import time
 from collections.abc import AsyncIterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -94,6 +96,17 @@ async def receive_upload(
             400, "bad_multipart", f"the multipart body is malformed ({exc})"
         ) from None
     return upload
+
+
+def keep_upload(upload: Upload, reply, keep: Path) -> Path:
+    """Copy a query's files, and the worker's answer, into a new folder under `keep`
+    (`serve --keep-uploads`: what phones really send, for a venue to look at)."""
+    folder = Path(tempfile.mkdtemp(prefix=time.strftime("%Y%m%d-%H%M%S-"), dir=keep))
+    for path in upload.files.values():
+        shutil.copy2(path, folder / path.name)
+    answer = reply.body if reply.status == 200 else {"status": reply.status, "code": reply.code}
+    (folder / "answer.json").write_text(json.dumps(answer, indent=1))
+    return folder
 
 
 def too_large(max_bytes: int) -> UploadError:

@@ -14,6 +14,7 @@ import logging
 import math
 import os
 import signal
+import threading
 import time
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -58,9 +59,10 @@ _sites: dict[str, api.Site] = {}
 _unusable: dict[str, str] = {}
 
 
-def _start_worker(folders: dict[str, str], threads: int) -> None:
+def _start_worker(folders: dict[str, str], threads: int, server_pid: int) -> None:
     """Open every site and load its detectors, once for the worker's life."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the server's to handle
+    threading.Thread(target=_end_with_server, args=(server_pid,), daemon=True).start()
     init_worker(threads)
     for name, folder in folders.items():
         try:
@@ -69,6 +71,14 @@ def _start_worker(folders: dict[str, str], threads: int) -> None:
             _sites[name] = site
         except InputError as exc:  # not built, or a damaged build: listed, never served
             _unusable[name] = str(exc)
+
+
+def _end_with_server(server_pid: int) -> None:
+    """A worker whose server was killed outright (SIGKILL, or a signal before the server's
+    handlers were set) would wait for work forever: end it once its parent is gone."""
+    while os.getppid() == server_pid:
+        time.sleep(1.0)
+    os._exit(0)
 
 
 def _ready() -> tuple[int, dict[str, str]]:
@@ -135,7 +145,7 @@ class WorkerPool:
             max_workers=self.workers,
             mp_context=get_context("spawn"),  # a fork would copy the event loop's threads
             initializer=_start_worker,
-            initargs=(self.sites, self.threads),
+            initargs=(self.sites, self.threads, os.getpid()),
         )
         # One call per worker: the pool starts a process for each call while none is idle.
         for ready in [self._executor.submit(_ready) for _ in range(self.workers)]:

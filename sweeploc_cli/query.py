@@ -89,7 +89,7 @@ def open_context(
                 f"video {video_path} is {video.last_frame_s:.2f} s long; a sweep needs at "
                 f"least {MIN_SWEEP_S:.0f} s (6-8 s is best)"
             )
-        hfov = query.hfov_deg or site.camera.hfov_deg
+        hfov = query.hfov_deg or default_hfov_deg(site, video.info.width, video.info.height)
         camera = Intrinsics(video.info.width, video.info.height, hfov)
     if recording is not None and video is not None:
         first, last = float(video.frame_time(0)), video.last_frame_s
@@ -112,6 +112,16 @@ def open_context(
         recording=recording,
         query_folder=_query_folder(query),
     )
+
+
+def default_hfov_deg(site: Site, width: int, height: int) -> float:
+    """The site camera's horizontal field of view, or its vertical one for a video whose
+    frames stand the other way (a phone held upright films with the sensor's short side
+    across: its horizontal field is the landscape camera's vertical one)."""
+    camera = site.camera
+    if (height > width) == (camera.height_px > camera.width_px):
+        return camera.hfov_deg
+    return Intrinsics(camera.width_px, camera.height_px, camera.hfov_deg).vfov_deg
 
 
 def _query_folder(query: Query) -> Path | None:

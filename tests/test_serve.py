@@ -395,3 +395,55 @@ def test_serve_refuses_what_it_cannot_serve(tmp_path):
         assert result.returncode == 2, result.stderr
         assert words in result.stderr and "Traceback" not in result.stderr
         assert len(result.stderr.strip().splitlines()) == 1, result.stderr
+
+
+def browser_like(clip, path, codec: str, live: bool):
+    """The clip re-encoded as a browser records it: frames dropped here and there (so the
+    frame rate varies) and each kept frame at its own time in ms; `live`: WebM without a
+    duration, as MediaRecorder writes it."""
+    import fractions
+
+    import av
+    import cv2
+
+    capture = cv2.VideoCapture(str(clip / "video.mp4"))
+    images = []
+    while True:
+        ok, image = capture.read()
+        if not ok:
+            break
+        images.append(image)
+    with av.open(str(path), "w", options={"live": "1"} if live else {}) as out:
+        stream = out.add_stream(codec, rate=30)
+        stream.width, stream.height, stream.pix_fmt = (
+            images[0].shape[1],
+            images[0].shape[0],
+            "yuv420p",
+        )
+        stream.codec_context.time_base = fractions.Fraction(1, 1000)
+        for index, image in enumerate(images):
+            if index % 7 == 3:  # a dropped frame leaves a 67 ms gap
+                continue
+            frame = av.VideoFrame.from_ndarray(image, format="bgr24")
+            frame.pts, frame.time_base = round(index * 1000 / 30), fractions.Fraction(1, 1000)
+            for packet in stream.encode(frame):
+                out.mux(packet)
+        for packet in stream.encode():
+            out.mux(packet)
+    capture.release()
+    return path
+
+
+@pytest.mark.parametrize(("name", "codec", "live"), [("sweep.webm", "libvpx", True),
+                                                     ("sweep.mp4", "libx264", False)])  # fmt: skip
+def test_browser_recordings_are_read_with_their_own_frame_times(
+    client, tiny_clip, tmp_path_factory, name, codec, live
+):
+    """Chrome's WebM (VP8, no duration, irregular frame times) and Safari's MP4 (H.264)."""
+    video = browser_like(tiny_clip, tmp_path_factory.mktemp("recorded") / name, codec, live)
+    files = sweep_files(tiny_clip)
+    files["video"] = (name, video.read_bytes(), "video/webm" if live else "video/mp4")
+    answer = client.post(LOCATE, files=files)
+    assert answer.status_code == 200, answer.text
+    assert answer.json()["success"], answer.json()["reason"]
+    assert abs(answer.json()["xy_m"][0] - 3.0) < 1.0 and abs(answer.json()["xy_m"][1] - 5.0) < 1.0

@@ -173,3 +173,18 @@ def test_big_phone_frames_are_shrunk_once_as_they_are_read(tmp_path, size, shrun
     assert (video.info.width, video.info.height) == shrunk
     shapes = {image.shape for _, _, image in video.frames()}
     assert shapes == {(shrunk[1], shrunk[0], 3)}
+
+
+def test_an_upright_video_has_the_site_cameras_vertical_field_of_view(tiny_site):
+    """A phone held upright films in portrait: across the frame is the sensor's short side."""
+    import math
+
+    from sweeploc_cli.query import default_hfov_deg
+
+    camera = tiny_site.camera
+    wide, tall = max(camera.width_px, camera.height_px), min(camera.width_px, camera.height_px)
+    assert default_hfov_deg(tiny_site, wide, tall) == camera.hfov_deg
+    upright = default_hfov_deg(tiny_site, tall, wide)
+    half = math.radians(camera.hfov_deg) / 2
+    assert upright == pytest.approx(2 * math.degrees(math.atan(math.tan(half) * tall / wide)))
+    assert upright < camera.hfov_deg

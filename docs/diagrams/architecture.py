@@ -19,26 +19,27 @@ OUT = Path(__file__).resolve().parent.parent
 
 # (row from the top, label, what it holds, colour); each row may import only the rows below.
 LAYERS = [
-    (0, "cli/", "click commands: parse, call the API, print", "#f4cccc"),
-    (1, "api.py", "open_site, Site.locate, build_site, evaluate", "#fce5cd"),
-    (2, "evaluate/", "data sets, metrics, the resumable runner, report.json", "#fff2cc"),
+    (0, "cli/", "click commands: parse, call the API (or serve), print", "#f4cccc"),
+    (1, "serve/", "the web server and the phone page, over the API", "#f9d9e0"),
+    (2, "api.py", "open_site, Site.locate, build_site, evaluate", "#fce5cd"),
+    (3, "evaluate/", "data sets, metrics, the resumable runner, report.json", "#fff2cc"),
     (
-        3,
+        4,
         "site_runtime.py  query.py",
         "a site opened for queries; a query's inputs opened",
         "#d9ead3",
     ),
     (
-        4,
+        5,
         "stagekit/  baselines/",
         "shared code of the stage plugins (Locator, detect base)",
         "#d0e0e3",
     ),
-    (5, "sitebuild/", "build-site: tables, survey, detectors (product store)", "#cfe2f3"),
-    (6, "vision/  sim/", "detectors and trackers; the renderer (survey, sweeps)", "#d9d2e9"),
-    (7, "core/", "Stage contract, registry, pipeline, product store, context", "#ead1dc"),
+    (6, "sitebuild/", "build-site: tables, survey, detectors (product store)", "#cfe2f3"),
+    (7, "vision/  sim/", "detectors and trackers; the renderer (survey, sweeps)", "#d9d2e9"),
+    (8, "core/", "Stage contract, registry, pipeline, product store, context", "#ead1dc"),
     (
-        8,
+        9,
         "models/  geometry/",
         "site, compass, video, hmm; triangulation, visibility, camera",
         "#eeeeee",
@@ -48,7 +49,7 @@ PLUGINS = ("plugins/ (sweeploc_plugins)", "one module per stage,\nregistered by 
 
 
 def layers_picture(path: Path) -> None:
-    fig, ax = plt.subplots(figsize=(10, 7.2), dpi=110)
+    fig, ax = plt.subplots(figsize=(10, 8.0), dpi=110)
     ax.set_xlim(0, 10)
     ax.set_ylim(-0.6, len(LAYERS) + 0.2)
     ax.axis("off")
@@ -71,7 +72,7 @@ def layers_picture(path: Path) -> None:
     ax.text(8.7, 5.4, PLUGINS[0], ha="center", fontsize=9, fontweight="bold", family="monospace")
     ax.text(8.7, 4.5, PLUGINS[1], ha="center", fontsize=9)
     ax.text(8.7, 3.1, "imports core/,\nstagekit/, vision/,\nbaselines/", ha="center", fontsize=8)
-    ax.add_patch(FancyArrowPatch((7.35, 8.5), (7.35, 0.5), arrowstyle="-|>", mutation_scale=18))
+    ax.add_patch(FancyArrowPatch((7.35, 9.5), (7.35, 0.5), arrowstyle="-|>", mutation_scale=18))
     ax.text(7.45, 0.2, "imports point down", fontsize=8, ha="left")
     ax.text(
         0.2,

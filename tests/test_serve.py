@@ -2,7 +2,9 @@
 its status and a JSON error (no trace, no path); the pool bounds the work; uploads vanish."""
 
 import json
+import os
 import shutil
+import signal
 import socket
 import ssl
 import subprocess
@@ -447,3 +449,28 @@ def test_browser_recordings_are_read_with_their_own_frame_times(
     assert answer.status_code == 200, answer.text
     assert answer.json()["success"], answer.json()["reason"]
     assert abs(answer.json()["xy_m"][0] - 3.0) < 1.0 and abs(answer.json()["xy_m"][1] - 5.0) < 1.0
+
+
+def test_a_worker_that_dies_is_replaced(sift_tiny_site, site_model, tmp_path, tiny_clip):
+    """A worker killed outright (as the kernel's OOM killer does) costs its query a 503;
+    the pool is replaced while the server keeps answering, and the next queries work."""
+    own = WorkerPool({"tiny": sift_tiny_site}, workers=1, queue=1, threads=1)
+    own.start()
+    try:
+        with client_for(own, site_model, tmp_path) as c:
+            for pid in list(own.pids):
+                os.kill(pid, signal.SIGKILL)
+            lost = c.post(LOCATE, files=sweep_files(tiny_clip))
+            assert_error(lost, 503, "restarting")
+            deadline = time.monotonic() + 60
+            while True:
+                assert c.get("/healthz").status_code == 200
+                answer = c.post(LOCATE, files=sweep_files(tiny_clip))
+                if answer.status_code == 200 or time.monotonic() > deadline:
+                    break
+                assert_error(answer, 503, "restarting")
+                time.sleep(0.5)
+            assert answer.status_code == 200 and answer.json()["success"]
+            assert own.admitted == 0
+    finally:
+        own.stop()

@@ -12,11 +12,12 @@ from __future__ import annotations
 import logging
 import re
 import time
+from collections.abc import AsyncIterator, Awaitable, Callable, Mapping
 from contextlib import asynccontextmanager
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
@@ -28,8 +29,17 @@ from starlette.exceptions import HTTPException
 from sweeploc_cli.errors import InputError
 from sweeploc_cli.serve.heading_log import is_heading_log, write_compass_csv
 from sweeploc_cli.serve.plan_svg import plan_svg, view_box
-from sweeploc_cli.serve.uploads import UploadError, keep_upload, receive_upload, upload_folder
+from sweeploc_cli.serve.uploads import (
+    Upload,
+    UploadError,
+    keep_upload,
+    receive_upload,
+    upload_folder,
+)
 from sweeploc_cli.serve.workers import Busy, LocateJob, Reply, WorkerPool
+
+if TYPE_CHECKING:
+    from sweeploc_cli.models.site import Site
 
 log = logging.getLogger(__name__)
 
@@ -77,7 +87,7 @@ def create_app(config: ServeConfig, pool: WorkerPool | None = None) -> FastAPI:
     )
 
     @asynccontextmanager
-    async def lifespan(_: FastAPI):
+    async def lifespan(_: FastAPI) -> AsyncIterator[None]:
         if owned:
             pool.start()
         try:
@@ -99,7 +109,9 @@ def create_app(config: ServeConfig, pool: WorkerPool | None = None) -> FastAPI:
     _add_routes(app, config, pool)
 
     @app.middleware("http")
-    async def security_headers(request: Request, call_next):
+    async def security_headers(
+        request: Request, call_next: Callable[[Request], Awaitable[Response]]
+    ) -> Response:
         response = await call_next(request)
         for name, value in SECURITY_HEADERS.items():
             response.headers.setdefault(name, value)
@@ -113,7 +125,7 @@ def create_app(config: ServeConfig, pool: WorkerPool | None = None) -> FastAPI:
 
 
 def _add_routes(app: FastAPI, config: ServeConfig, pool: WorkerPool) -> None:
-    def site_or_404(name: str):
+    def site_or_404(name: str) -> Site:
         site = config.sites.get(name)  # only a loaded site's name: no path from the URL
         if site is None:
             raise ApiError(404, "unknown_site", f"no site named {name[:60]!r} is served here")
@@ -210,7 +222,7 @@ def _add_routes(app: FastAPI, config: ServeConfig, pool: WorkerPool) -> None:
         return response
 
 
-def _site_entry(name: str, site, pool: WorkerPool) -> dict:
+def _site_entry(name: str, site: Site, pool: WorkerPool) -> dict:
     why = pool.unusable.get(name)
     return {
         "name": name,
@@ -222,7 +234,7 @@ def _site_entry(name: str, site, pool: WorkerPool) -> dict:
     }
 
 
-def _job(site: str, upload, config: ServeConfig) -> tuple[LocateJob, dict]:
+def _job(site: str, upload: Upload, config: ServeConfig) -> tuple[LocateJob, dict]:
     """The worker's job from a received upload: both files present, fields parsed."""
     video, compass = upload.files.get("video"), upload.files.get("compass")
     if video is None or video.stat().st_size == 0:
@@ -230,7 +242,8 @@ def _job(site: str, upload, config: ServeConfig) -> tuple[LocateJob, dict]:
     if compass is None or compass.stat().st_size == 0:
         raise UploadError(400, "no_compass", "the upload has no compass log (field `compass`)")
     notes: dict = {}
-    head = compass.read_bytes()[:64] if compass.stat().st_size else b""
+    with compass.open("rb") as log:
+        head = log.read(64)
     if is_heading_log(head):
         csv = compass.with_name("headings.csv")
         notes = write_compass_csv(compass.read_bytes(), csv, upload.client_names["compass"])
@@ -242,7 +255,7 @@ def _job(site: str, upload, config: ServeConfig) -> tuple[LocateJob, dict]:
             video=str(video),
             compass=str(compass),
             max_clip_s=config.max_clip_s,
-            compass_offset_s=_number(fields, "compass_offset_s", 0.0, -30, 30),
+            compass_offset_s=_number(fields, "compass_offset_s", 0.0, -30, 30) or 0.0,
             prior=_prior(fields.get("prior")),
             hfov_deg=_number(fields, "hfov_deg", None, 5, 170),
         ),
@@ -250,7 +263,9 @@ def _job(site: str, upload, config: ServeConfig) -> tuple[LocateJob, dict]:
     )
 
 
-def _number(fields: dict, name: str, default, low: float, high: float):
+def _number(
+    fields: dict[str, str], name: str, default: float | None, low: float, high: float
+) -> float | None:
     text = fields.get(name)
     if text is None or text.strip() == "":
         return default
@@ -273,7 +288,7 @@ def _prior(text: str | None) -> tuple[float, float, float] | None:
     return x, y, radius
 
 
-def _answer(reply: Reply, upload, notes: dict) -> JSONResponse:
+def _answer(reply: Reply, upload: Upload, notes: dict) -> JSONResponse:
     if reply.status != 200:
         message = scrub(reply.message, _names(upload))
         raise ApiError(reply.status, reply.code, message)
@@ -283,7 +298,7 @@ def _answer(reply: Reply, upload, notes: dict) -> JSONResponse:
     return JSONResponse(body)
 
 
-def _names(upload) -> dict[str, str]:
+def _names(upload: Upload) -> dict[str, str]:
     """Each saved file's path -> the name the client gave it, for messages."""
     names = {str(path): upload.client_names[name] for name, path in upload.files.items()}
     if "compass" in upload.files:
@@ -314,7 +329,9 @@ class ApiError(Exception):
         self.status, self.code, self.headers = status, code, headers
 
 
-def error_response(status: int, code: str, message: str, headers=None) -> JSONResponse:
+def error_response(
+    status: int, code: str, message: str, headers: Mapping[str, str] | None = None
+) -> JSONResponse:
     body = {"error": {"status": status, "code": code, "message": message}}
     return JSONResponse(body, status_code=status, headers=headers)
 

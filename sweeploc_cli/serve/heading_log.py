@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Any
 
 from sweeploc_cli.errors import InputError
 from sweeploc_cli.json_reader import parse_json
@@ -60,7 +61,7 @@ def write_compass_csv(data: bytes, out: Path, name: str = "compass") -> dict:
     }
 
 
-def _sample(sample, index: int, where: str) -> tuple[float, float]:
+def _sample(sample: Any, index: int, where: str) -> tuple[float, float]:
     if not isinstance(sample, list) or len(sample) != 2:
         raise InputError(f"{where} samples[{index}]: expected [t_s, heading_deg]")
     t, heading = sample
@@ -72,11 +73,11 @@ def _sample(sample, index: int, where: str) -> tuple[float, float]:
     return float(t), float(heading) % 360.0
 
 
-def _timing(timing) -> dict:
+def _timing(timing: Any) -> dict[str, float | str]:
     """The page's notes on how it timed the log: short numbers and names only."""
     if not isinstance(timing, dict):
         return {}
-    kept = {}
+    kept: dict[str, float | str] = {}
     for key, value in list(timing.items())[:16]:
         if isinstance(key, str) and len(key) <= 40:
             if isinstance(value, int | float) and not isinstance(value, bool):

@@ -10,14 +10,18 @@ and overlays plain SVG far more easily than a matplotlib export.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
 from xml.sax.saxutils import escape, quoteattr
 
 from shapely.geometry.base import BaseGeometry
 
+if TYPE_CHECKING:
+    from sweeploc_cli.models.site import Site
+
 MARGIN_FRACTION = 0.04  # of the larger side, around the boundary
 
 
-def plan_svg(site) -> str:
+def plan_svg(site: Site) -> str:
     """The floor plan of a `models.site.Site` as a standalone SVG document."""
     x0, y0, x1, y1 = view_box(site)
     size = max(x1 - x0, y1 - y0)
@@ -43,14 +47,14 @@ def plan_svg(site) -> str:
     return "\n".join(parts) + "\n"
 
 
-def view_box(site) -> tuple[float, float, float, float]:
+def view_box(site: Site) -> tuple[float, float, float, float]:
     """The plan's extent in site metres (x0, y0, x1, y1), with a margin."""
     x0, y0, x1, y1 = site.boundary.bounds
     margin = MARGIN_FRACTION * max(x1 - x0, y1 - y0, 1.0)
     return x0 - margin, y0 - margin, x1 + margin, y1 + margin
 
 
-def _landmarks(site, size: float) -> str:
+def _landmarks(site: Site, size: float) -> str:
     marker = size / 150
     font = size / 90
     items = ['<g id="landmarks">']

@@ -14,13 +14,17 @@ import re
 import shutil
 import tempfile
 import time
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from python_multipart.exceptions import FormParserError
-from python_multipart.multipart import Field, File, create_form_parser
+from python_multipart.multipart import Field, File, FormParser, create_form_parser
+
+if TYPE_CHECKING:
+    from sweeploc_cli.serve.workers import Reply
 
 VIDEO_SUFFIXES = {".mp4", ".m4v", ".mov", ".webm", ".mkv", ".avi", ".3gp"}
 COMPASS_SUFFIXES = {".csv", ".txt", ".json"}
@@ -51,7 +55,7 @@ class Upload:
 
 
 @contextmanager
-def upload_folder(parent: Path | None = None):
+def upload_folder(parent: Path | None = None) -> Iterator[Path]:
     """A folder only this process can read (mode 0700), removed at the end."""
     folder = Path(tempfile.mkdtemp(prefix="sweeploc-upload-", dir=parent))
     try:
@@ -98,7 +102,7 @@ async def receive_upload(
     return upload
 
 
-def keep_upload(upload: Upload, reply, keep: Path) -> Path:
+def keep_upload(upload: Upload, reply: Reply, keep: Path) -> Path:
     """Copy a query's files, and the worker's answer, into a new folder under `keep`
     (`serve --keep-uploads`: what phones really send, for a venue to look at)."""
     folder = Path(tempfile.mkdtemp(prefix=time.strftime("%Y%m%d-%H%M%S-"), dir=keep))
@@ -115,7 +119,7 @@ def too_large(max_bytes: int) -> UploadError:
     )
 
 
-def _parser(content_type: str, upload: Upload):
+def _parser(content_type: str, upload: Upload) -> FormParser:
     def on_field(item: Field) -> None:
         name = _name(item.field_name)
         if name in FILE_FIELDS:  # the compass log may come as a text field (curl -F c=<file)
@@ -136,7 +140,7 @@ def _parser(content_type: str, upload: Upload):
         if item.in_memory:  # an empty file never reached the disk
             item.flush_to_disk()
         item.file_object.close()
-        _keep(upload, name, Path(item.actual_file_name.decode()), _name(item.file_name))
+        _keep(upload, name, Path(_name(item.actual_file_name)), _name(item.file_name))
 
     headers = {"Content-Type": content_type.encode("latin-1")}
     config = {

@@ -178,12 +178,15 @@ class WorkerPool:
         """Run an admitted job; its slot is released when the worker is done with it."""
         loop = asyncio.get_running_loop()
         started = time.perf_counter()
+        executor = self._executor
         try:
-            future: Future = self._running_executor().submit(_locate, job)
+            if executor is None:
+                raise BrokenProcessPool("the pool is being replaced")
+            future: Future = executor.submit(_locate, job)
         except BrokenProcessPool:
             self.release()
-            self._restart()
-            return Reply(503, code="restarting", message="the server's workers are restarting")
+            self._replace(executor)
+            return RESTARTING
 
         def finished(_: Future) -> None:
             loop.call_soon_threadsafe(self._finished, time.perf_counter() - started)
@@ -194,22 +197,23 @@ class WorkerPool:
         except TimeoutError:
             return Reply(504, code="timeout", message=f"no answer within {timeout_s:g} s")
         except BrokenProcessPool:  # a worker died (out of memory, a crash in a library)
-            log.error("a worker process died; restarting the pool")
-            self._restart()
-            return Reply(503, code="restarting", message="the server's workers are restarting")
+            self._replace(executor)
+            return RESTARTING
 
     def _finished(self, seconds: float) -> None:
         self.release()
         self._seconds_per_query += 0.2 * (seconds - self._seconds_per_query)
 
-    def _running_executor(self) -> ProcessPoolExecutor:
-        if self._executor is None:
-            raise BrokenProcessPool("the pool is stopped")
-        return self._executor
-
-    def _restart(self) -> None:
-        old, self._executor = self._executor, None
-        if old is not None:
-            old.shutdown(wait=False, cancel_futures=True)
+    def _replace(self, broken: ProcessPoolExecutor | None) -> None:
+        """Start a new pool in place of a broken one, once however many queries saw it
+        break, in a thread, so that the event loop answers (503, /healthz) meanwhile."""
+        if broken is None or broken is not self._executor:
+            return  # stopped, or being replaced already
+        log.error("a worker process died; starting a new pool")
+        self._executor = None
+        broken.shutdown(wait=False, cancel_futures=True)
         self.pids.clear()
-        self.start()
+        asyncio.get_running_loop().run_in_executor(None, self.start)
+
+
+RESTARTING = Reply(503, code="restarting", message="the server's workers are restarting")

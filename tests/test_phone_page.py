@@ -180,10 +180,10 @@ def thumbnail(frame: np.ndarray) -> np.ndarray:
     return cv2.resize(cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY), (64, 48)).astype(np.float32)
 
 
-def timing_offset_ms(sweep: FakeSweep, upload: Path) -> float:
-    """How far the page's heading log is off the recorded video's true clock: each recorded
-    frame is matched to the clip frame it shows (nearest thumbnail), and the log shifted by
-    the lag that best fits the clip's compass at those frames. Positive: the log is late."""
+def log_lateness_ms(sweep: FakeSweep, upload: Path) -> float:
+    """How late the page stamped its headings against the recorded video's true clock: each
+    recorded frame is matched to the clip frame it shows (nearest thumbnail), and the log is
+    read that much later where it best fits the clip's compass at those frames."""
     import av
 
     log = np.array(json.loads((upload / "compass.json").read_text())["samples"])
@@ -199,13 +199,12 @@ def timing_offset_ms(sweep: FakeSweep, upload: Path) -> float:
                 clip_t.append(index / FPS)
     truth = np.interp(clip_t, sweep.compass_t, sweep.compass_deg)
 
-    def misfit(lag_ms: float) -> float:
-        logged = np.interp(np.asarray(pts) - lag_ms / 1000, log_t, log_deg)
+    def misfit(late_ms: float) -> float:
+        logged = np.interp(np.asarray(pts) + late_ms / 1000, log_t, log_deg)
         return float(np.median(np.abs((logged - truth + 180) % 360 - 180)))
 
-    lags = np.arange(-150, 151, 1.0)
-    cost = [misfit(lag) for lag in lags]
-    return float(lags[int(np.argmin(cost))])
+    lateness = np.arange(-150, 151, 1.0)
+    return float(lateness[int(np.argmin([misfit(late) for late in lateness]))])
 
 
 class CameraClock:
@@ -327,7 +326,7 @@ def sweep_in_browser(playwright, url: str, folder: Path, out: Path) -> dict:
         page.screenshot(path=str(out / f"{folder.name}.png"), full_page=True)
         result["status_text"] = page.inner_text("#status")
         upload = max(UPLOADS.iterdir(), key=lambda p: p.stat().st_mtime)
-        result["timing_offset_ms"] = timing_offset_ms(sweep, upload)
+        result["log_late_ms"] = log_lateness_ms(sweep, upload)
         return result
     finally:
         browser.close()
@@ -354,7 +353,7 @@ def test_the_page_finds_the_sweeps_as_their_files_do(playwright, server, sweeps,
             "drawn_xy_m": answer.get("drawn_xy_m"),
             "answer_xy_m": answer["xy_m"],
             "timing": answer.get("compass_log", {}).get("timing"),
-            "timing_offset_ms": answer["timing_offset_ms"],
+            "log_late_ms": answer["log_late_ms"],
             "status_text": answer["status_text"],
         })  # fmt: skip
     summary = {
@@ -362,7 +361,7 @@ def test_the_page_finds_the_sweeps_as_their_files_do(playwright, server, sweeps,
         "sweeps": rows,
         "median_files_m": statistics.median(r["files_error_m"] for r in rows),
         "median_page_m": statistics.median(r["page_error_m"] for r in rows),
-        "timing_offsets_ms": [r["timing_offset_ms"] for r in rows],
+        "log_late_ms": [r["log_late_ms"] for r in rows],
     }
     (OUTPUT / "summary.json").write_text(json.dumps(summary, indent=1))
     print(json.dumps(summary, indent=1))

@@ -105,7 +105,8 @@ async function startSweep() {
     previous = heading;
     lastTime = now;
     showTurn(turned);
-    ui.turnLabel.textContent = speed > TOO_FAST_DEG_S ? "Slower, please" : "Turn slowly, keep the signs in view";
+    const advice = speed > TOO_FAST_DEG_S ? "Slower, please" : "Turn slowly, keep the signs in view";
+    ui.turnLabel.textContent = `${Math.round(Math.min(Math.abs(turned), 360))}° · ${advice}`;
   };
   state.compass.onHeading(follow);
   const finish = async () => {
@@ -122,9 +123,8 @@ async function startSweep() {
 }
 
 function showTurn(degrees) {
-  const shown = Math.min(Math.abs(degrees), 360);
-  ui.ring.style.strokeDasharray = `${shown} 360`;
-  ui.turnLabel.textContent = degrees ? `${Math.round(shown)}°` : "";
+  ui.ring.style.strokeDasharray = `${Math.min(Math.abs(degrees), 360)} 360`;
+  if (!degrees) ui.turnLabel.textContent = "";
 }
 
 // -- 4. upload and answer ---------------------------------------------------------------------

@@ -2,6 +2,7 @@
 // stamped with its event's own time (the performance.now() clock).
 
 const DEG = Math.PI / 180;
+const MAX_SAMPLES = 7200; // two minutes at 60 Hz: a sweep needs the last ten seconds
 
 // The rear camera looks along the device's -z axis. With the W3C DeviceOrientation rotation
 // R = Rz(alpha) Rx(beta) Ry(gamma) from the device to the earth frame (x east, y north, z up),
@@ -83,6 +84,7 @@ export class CompassLog {
     if (this.source !== null && this.source !== source) return; // one sensor per log
     this.source = source;
     this.samples.push([event.timeStamp, heading]);
+    if (this.samples.length > MAX_SAMPLES) this.samples.splice(0, this.samples.length - MAX_SAMPLES / 2);
     for (const listener of [...this.listeners]) listener(heading);
   }
 }

@@ -65,20 +65,20 @@ export class FrameClock {
   // Where the recording's time 0 lies on the performance.now() clock, and how it was found.
   videoStart(startCalledAt) {
     const period = this.period();
-    const index = this.frames.findIndex(([t]) => t !== null && t > startCalledAt);
-    if (index > 0) {
-      const [captured, presented] = this.frames[index];
-      const missed = presented - this.frames[index - 1][1] - 1; // frames the callback skipped
-      // A skipped frame captured after the call was the recording's first.
-      for (let m = Math.max(0, missed); m >= 1; m--) {
-        const earlier = captured - m * period;
-        if (earlier > startCalledAt) {
-          return { video_start_ms: earlier, method: "capture time, skipped frame", period_ms: period };
-        }
-      }
-      return { video_start_ms: captured, method: "capture time", period_ms: period };
+    const first = this.frames.find(([t]) => t !== null && t > startCalledAt);
+    if (!first) {
+      return { video_start_ms: startCalledAt + period / 2, method: "start call", period_ms: period };
     }
-    return { video_start_ms: startCalledAt + period / 2, method: "start call", period_ms: period };
+    // The camera captures a frame every period, and the call comes just after one arrived: a
+    // first frame more than 1.25 periods after the call means the callback missed the one
+    // before it, which was the recording's first.
+    let captured = first[0];
+    let method = "capture time";
+    while (captured - period > startCalledAt + period / 4) {
+      captured -= period;
+      method = "capture time, missed frame";
+    }
+    return { video_start_ms: captured, method, period_ms: period };
   }
 }
 

@@ -1,9 +1,10 @@
 #!/usr/bin/env python
-"""Generate the two SweepLoc test venues as site packs (format: docs/site-pack.md).
+"""Generate SweepLoc's venues as site packs (format: docs/site-pack.md).
 
     python site_packs/generate_venues.py [--out-dir DIR]
 
-writes DIR/food_plaza/site.json and DIR/mall/site.json (DIR defaults to this folder).
+writes DIR/food_plaza/site.json and DIR/mall/site.json (the paper's two test sites) and
+DIR/airport/site.json (the scale issue's airport), DIR defaulting to this folder.
 Everything is deterministic: the only randomness (stall/shop widths, board sizes, brand
 order) comes from fixed seeds, so re-running rewrites identical files. Each venue is checked
 against the paper's test-site statistics and the script fails if a target is missed.
@@ -138,6 +139,21 @@ MALL_BRANDS = [
     "deutschetelekom",
 ]
 CAMERA = {"size_px": [800, 600], "hfov_deg": 60.0}
+
+
+def airport_brands(count: int) -> list[str]:
+    """`count` simple-icons brands for the airport, none of the other venues' and no two
+    with one title, drawn with a fixed seed from the whole pack (airlines, shops, services:
+    an airport's signs are everyone's)."""
+    taken = set(FOOD_BRANDS) | set(MALL_BRANDS)
+    titles = {sip.get_icon(slug).title for slug in taken}
+    slugs = []
+    for name in sorted(n for n in dir(sip) if n.startswith("SI_")):
+        icon = getattr(sip, name)
+        if icon.slug not in taken and icon.title not in titles:
+            titles.add(icon.title)
+            slugs.append(icon.slug)
+    return random.Random(5000).sample(slugs, count)
 
 
 @dataclass
@@ -325,6 +341,63 @@ def build_mall() -> Venue:
     return v
 
 
+def build_airport() -> Venue:
+    """An airport terminal of about 100,000 m2: a 400 x 100 m hall with check-in and shops
+    along its walls, entrances in the south wall and a food court of back-to-back kiosks in
+    the middle, and two 40 x 750 m piers (concourses) to the north, each a 20 m walkway lined
+    with gate lounges and shops and a line of moving walkways down its middle."""
+    rng = random.Random(500)
+    W, H, D = 400.0, 100.0, 10.0  # the hall; shops 10 m deep
+    piers = [(60.0, 100.0), (300.0, 340.0)]  # x ranges; each runs y = H .. H + L
+    L = 750.0
+    boundary = unary_union([box(0, 0, W, H)] + [box(x0, H - 1, x1, H + L) for x0, x1 in piers])
+    v = Venue(
+        "airport",
+        "Airport terminal (about 100,000 m2): a 400 x 100 m hall with check-in and shops "
+        "along its walls, three entrances in the south wall and a food court of kiosks in "
+        "the middle; two 40 x 750 m piers to the north, each a 20 m walkway between gate "
+        "lounges and shops, with moving walkways down the middle.",
+        8.0,
+        orient(boundary.simplify(0.0)),
+    )
+    # Hall, fronts walked anticlockwise around the open floor (floor on the left). South wall:
+    # check-in and shops, broken by three 12 m entrances.
+    for a, b, n in [((10, D), (94, D), 10), ((106, D), (194, D), 10),
+                    ((206, D), (294, D), 10), ((306, D), (390, D), 10)]:  # fmt: skip
+        add_row(v, "shop", a, b, D, n, rng, jitter=0.15)
+    # Corner blocks close the hall's four corners (no boards: service rooms).
+    for x0, y0 in ((0, 0), (W - 10, 0), (0, H - 10), (W - 10, H - 10)):
+        v.add("wall", box(x0, y0, x0 + 10, y0 + 10))
+    add_row(v, "shop", (W - D, 10), (W - D, 90), D, 8, rng, jitter=0.15)  # east wall
+    add_row(v, "shop", (D, 90), (D, 10), D, 8, rng, jitter=0.15)  # west wall
+    # North wall, between and beside the piers' mouths.
+    for a, b, n in [((390, H - D), (340, H - D), 5), ((300, H - D), (100, H - D), 20),
+                    ((60, H - D), (10, H - D), 5)]:  # fmt: skip
+        add_row(v, "shop", a, b, D, n, rng, jitter=0.15)
+    # Food court: two rows of 3 m deep kiosks back to back, facing north and south.
+    add_row(v, "kiosk", (152, 53), (248, 53), 3.0, 12, rng, jitter=0.0)
+    add_row(v, "kiosk", (248, 47), (152, 47), 3.0, 12, rng, jitter=0.0)
+    for x in (60.0, 120.0, 280.0, 340.0):  # the hall's columns
+        for y in (35.0, 65.0):
+            v.add("pillar", square(x, y, 1.2))
+    # Piers: gate lounges and shops 10 m deep on both sides of a 20 m walkway, from 10 m into
+    # the pier to a row of three at its far end.
+    walk_len = 60.0
+    for p, (x0, x1) in enumerate(piers, start=1):
+        y0, y1, end = H + D, H + L, 6.0
+        add_row(v, "shop", (x0 + D, y1 - end), (x0 + D, y0), D, 95, rng, jitter=0.2)  # west
+        add_row(v, "shop", (x1 - D, y0), (x1 - D, y1 - end), D, 95, rng, jitter=0.2)  # east
+        add_row(v, "shop", (x1 - D, y1 - end), (x0 + D, y1 - end), end, 3, rng, jitter=0.0)
+        # Moving walkways (1.4 m wide) down the middle, 60 m long with 40 m gaps: steel
+        # trusses and motors that push the compass off like the mall's escalators. Only
+        # zones: they are about a metre high, so they hide no sign, and people stand on them.
+        cx = (x0 + x1) / 2
+        for k, y in enumerate(np.arange(y0 + 40, y1 - walk_len, walk_len + 40), start=1):
+            poly = box(cx - 0.7, y, cx + 0.7, y + walk_len)
+            v.zones.append((f"walkway-{p}-{k}", "moving_walkway", poly, 15.0, 4.0))
+    return v
+
+
 # ---------------------------------------------------------------- serialisation
 
 
@@ -347,11 +420,12 @@ def to_site(v: Venue, prefix: str, brands: list, seed: int, sizes: dict) -> dict
     if len(brands) != len(v.boards):
         raise ValueError(f"{v.name}: {len(v.boards)} boards but {len(brands)} brands")
     landmarks = []
+    digits = max(2, len(str(len(v.boards))))
     for i, ((xy, facing), slug) in enumerate(zip(v.boards, brands, strict=True), start=1):
         name, logo = logo_for(slug)
         landmarks.append(
             {
-                "id": f"{prefix}{i:02d}",
+                "id": f"{prefix}{i:0{digits}d}",
                 "name": name,
                 "xy_m": [round(xy[0], 3), round(xy[1], 3)],
                 "facing_deg": round(facing % 360, 3),
@@ -475,6 +549,15 @@ VENUES = [
         5101,
         {"width_m": (2.0, 3.5), "height_m": (0.6, 1.2), "elevation_m": (3.3, 4.2)},
         Target(51, 16000.0, 0.10, 8.4, 0.8),
+    ),
+    # Not a paper venue: the scale issue's airport (about 100,000 m2 and 500 landmarks).
+    (
+        build_airport,
+        "ap",
+        airport_brands(496),
+        50001,
+        {"width_m": (1.8, 3.0), "height_m": (0.6, 1.1), "elevation_m": (3.0, 4.0)},
+        Target(496, 100000.0, 0.10, 7.6, 0.8),
     ),
 ]
 

@@ -26,10 +26,15 @@ import sys
 import time
 from pathlib import Path
 
+import av
 import cv2
+import httpx2
 import numpy as np
 import pytest
 from helpers import REPO
+from playwright.sync_api import sync_playwright
+
+import sweeploc_cli.api as sweeploc
 
 pytestmark = pytest.mark.browser
 
@@ -102,8 +107,6 @@ def sweeps(browser_site, tmp_path_factory) -> list[Path]:
 @pytest.fixture(scope="module")
 def server(browser_site):
     """`sweeploc serve` in its own process on a free loopback port."""
-    import httpx2
-
     with socket.socket() as probe:
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
@@ -129,8 +132,6 @@ def server(browser_site):
 def playwright():
     if not Path(CHROMIUM).exists():
         pytest.fail("Chromium is missing: apt-get install -y chromium (.ci/run does)")
-    from playwright.sync_api import sync_playwright
-
     with sync_playwright() as p:
         yield p
 
@@ -184,8 +185,6 @@ def log_lateness_ms(sweep: FakeSweep, upload: Path) -> float:
     """How late the page stamped its headings against the recorded video's true clock: each
     recorded frame is matched to the clip frame it shows (nearest thumbnail), and the log is
     read that much later where it best fits the clip's compass at those frames."""
-    import av
-
     log = np.array(json.loads((upload / "compass.json").read_text())["samples"])
     log_t, log_deg = log[:, 0], np.degrees(np.unwrap(np.radians(log[:, 1])))
     pts, clip_t = [], []
@@ -336,8 +335,6 @@ def sweep_in_browser(playwright, url: str, folder: Path, out: Path) -> dict:
 
 
 def test_the_page_finds_the_sweeps_as_their_files_do(playwright, server, sweeps, browser_site):
-    import sweeploc_cli.api as sweeploc
-
     OUTPUT.mkdir(parents=True, exist_ok=True)
     site = sweeploc.open_site(browser_site)
     rows = []

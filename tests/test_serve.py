@@ -1,6 +1,7 @@
 """`sweeploc serve`: the API answers a good sweep with locate's JSON and every bad upload with
 its status and a JSON error (no trace, no path); the pool bounds the work; uploads vanish."""
 
+import fractions
 import json
 import os
 import shutil
@@ -13,6 +14,8 @@ import threading
 import time
 import xml.etree.ElementTree as ET
 
+import av
+import cv2
 import httpx2
 import pytest
 from fastapi.testclient import TestClient
@@ -403,11 +406,6 @@ def browser_like(clip, path, codec: str, live: bool):
     """The clip re-encoded as a browser records it: frames dropped here and there (so the
     frame rate varies) and each kept frame at its own time in ms; `live`: WebM without a
     duration, as MediaRecorder writes it."""
-    import fractions
-
-    import av
-    import cv2
-
     capture = cv2.VideoCapture(str(clip / "video.mp4"))
     images = []
     while True:

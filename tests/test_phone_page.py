@@ -143,7 +143,7 @@ class FakeSweep:
     """A simulated sweep as the fake camera plays it: the still lead-in, the clip, the still
     tail, looped; and the compass reading that belongs to any moment of it."""
 
-    def __init__(self, folder: Path, out: Path):
+    def __init__(self, folder: Path):
         capture = cv2.VideoCapture(str(folder / "video.mp4"))
         frames = []
         while True:
@@ -157,10 +157,10 @@ class FakeSweep:
         self.thumbnails = np.array([thumbnail(f) for f in frames])
         played = [frames[0]] * self.lead + frames + [frames[-1]] * self.tail
         self.length = len(played)
-        self.mjpeg = out / f"{folder.name}.mjpeg"
+        self.mjpeg = folder / "camera.mjpeg"
         with self.mjpeg.open("wb") as f:  # an MJPEG file is JPEG images one after another
-            for frame in played:
-                f.write(cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, 92])[1].tobytes())
+            for frame in played:  # near-lossless: a phone's encoder gets the sensor's frames
+                f.write(cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, 97])[1].tobytes())
         table = np.loadtxt(folder / "compass.csv", delimiter=",", skiprows=1)
         self.compass_t = table[:, 0]
         self.compass_deg = np.degrees(np.unwrap(np.radians(table[:, 1])))
@@ -285,7 +285,7 @@ def button_is(page, label: str) -> bool:
 
 def sweep_in_browser(playwright, url: str, folder: Path, out: Path) -> dict:
     """Record `folder`'s sweep through the page; the locate answer the page got and drew."""
-    sweep = FakeSweep(folder, out)
+    sweep = FakeSweep(folder)
     browser = playwright.chromium.launch(
         executable_path=CHROMIUM,
         args=[

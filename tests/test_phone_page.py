@@ -46,22 +46,29 @@ LEAD_S, TAIL_S = 0.7, 0.5  # the visitor holds still before and after the sweep
 DRIVE_HZ = 120  # the page's sensor is read at 60 Hz; drive it faster than that
 
 # Test instrumentation, injected into the page from outside (the page has no test hooks): the
-# time getUserMedia resolved and the capture times of the first 60 camera frames, from which
-# the driver knows which frame of the file the fake camera is showing.
+# capture time and a 64x48 grey thumbnail of each of the first 90 camera frames, from which
+# the driver finds which frame of the file the fake camera shows when.
 PROBE = """
 (() => {
-  const probe = window.__probe = { resolvedAt: null, frames: [] };
+  const probe = window.__probe = { frames: [] };
   const real = navigator.mediaDevices.getUserMedia.bind(navigator.mediaDevices);
   navigator.mediaDevices.getUserMedia = async (constraints) => {
     const stream = await real(constraints);
-    probe.resolvedAt = performance.now();
     const video = document.createElement("video");
     const copy = stream.clone();
+    const canvas = new OffscreenCanvas(64, 48);
+    const context = canvas.getContext("2d", { willReadFrequently: true });
     video.muted = true;
     video.srcObject = copy;
     const onFrame = (now, meta) => {
-      probe.frames.push(meta.captureTime);
-      if (probe.frames.length < 60) video.requestVideoFrameCallback(onFrame);
+      context.drawImage(video, 0, 0, 64, 48);
+      const rgba = context.getImageData(0, 0, 64, 48).data;
+      const grey = new Array(64 * 48);
+      for (let i = 0; i < grey.length; i++) {
+        grey[i] = 0.299 * rgba[4 * i] + 0.587 * rgba[4 * i + 1] + 0.114 * rgba[4 * i + 2];
+      }
+      probe.frames.push([meta.captureTime, grey]);
+      if (probe.frames.length < 90) video.requestVideoFrameCallback(onFrame);
       else copy.getTracks().forEach((track) => track.stop()); // enough: no load from here on
     };
     video.requestVideoFrameCallback(onFrame);
@@ -207,18 +214,25 @@ def log_lateness_ms(sweep: FakeSweep, upload: Path) -> float:
 
 
 class CameraClock:
-    """Which frame of the file the fake camera shows at a page time: frame 0 is captured when
-    getUserMedia resolves (within -16..+13 ms, measured), later frames one period apart; the
-    frames' capture times give the exact phase and period."""
+    """Which frame of the file the fake camera shows at a page time. The frames' capture
+    times give the period and phase of its grid; which grid point is frame 0 comes from what
+    the frames show (each live thumbnail matched to the clip's), so a page that was slow to
+    see the camera start cannot shift the compass by whole frames."""
 
-    def __init__(self, resolved_at: float, capture_times: list[float]):
-        times = np.asarray([t for t in capture_times if t is not None], float)
+    def __init__(self, frames: list, sweep: FakeSweep):
+        times = np.asarray([t for t, _ in frames], float)
         steps = np.diff(times)
         rough = float(np.median(steps[(steps > 20) & (steps < 50)]))
         counts = np.round((times - times[0]) / rough)  # a skipped callback skips a count
         self.period, origin = np.polyfit(counts, times, 1)
-        # frame 0: the grid point nearest the middle of the window measured around the resolve
-        self.frame0 = origin + self.period * round((resolved_at - 1.5 - origin) / self.period)
+        starts = []
+        for t, grey in frames:
+            shown = np.asarray(grey, np.float32).reshape(48, 64)
+            index = int(((sweep.thumbnails - shown) ** 2).mean(axis=(1, 2)).argmin())
+            if 10 <= index < sweep.sweep_frames - 10:  # moving: one frame looks like this
+                starts.append(t - (sweep.lead + index) * self.period)
+        assert starts, "the probe saw none of the sweep's moving frames"
+        self.frame0 = origin + self.period * round((np.median(starts) - origin) / self.period)
 
     def frame_at(self, page_ms: float) -> float:
         return (page_ms - self.frame0) / self.period
@@ -303,9 +317,8 @@ def sweep_in_browser(playwright, url: str, folder: Path, out: Path) -> dict:
         driver.drive_until(lambda: button_is(page, "Find me"))
         page.click("#go")  # permissions, camera, compass
         driver.drive_until(lambda: button_is(page, "Start sweep"))
-        driver.drive_until(lambda: page.evaluate("window.__probe.frames.length >= 60"))
-        probe = page.evaluate("window.__probe")
-        driver.clock = CameraClock(probe["resolvedAt"], probe["frames"])
+        driver.drive_until(lambda: page.evaluate("window.__probe.frames.length >= 90"))
+        driver.clock = CameraClock(page.evaluate("window.__probe.frames"), sweep)
         # start during the still lead-in of a fresh loop, stop during the still tail
         driver.drive_to_frame(sweep.lead / 2)
         with page.expect_response(lambda r: r.url.endswith("/locate"), timeout=60_000) as answer:

@@ -14,10 +14,12 @@ export async function openCamera(video) {
   try {
     stream = await navigator.mediaDevices.getUserMedia({
       audio: false,
+      // 4:3, the sensor's own shape: a 16:9 stream is a crop that narrows the field of view
+      // across a portrait frame (its short side) to about 0.75 of the full sensor's.
       video: {
         facingMode: { ideal: "environment" },
         width: { ideal: 1280 },
-        height: { ideal: 720 },
+        height: { ideal: 960 },
         frameRate: { ideal: 30 },
       },
     });

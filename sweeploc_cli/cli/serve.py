@@ -135,7 +135,7 @@ def serve_cmd(
         scheme = "https" if certfile else "http"
         stderr.print(
             f"sweeploc serve: {', '.join(config.sites)} on {scheme}://{host}:{port}/ "
-            f"({workers} workers; Ctrl-C stops)",
+            f"({workers} worker{'s' if workers != 1 else ''}; Ctrl-C stops)",
             highlight=False,
         )
         uvicorn.run(

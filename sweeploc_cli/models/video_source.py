@@ -37,6 +37,7 @@ MAX_FRAME_PIXELS = 50_000_000  # 8K video is 33 MP; beyond this a frame is an at
 # A sweep lasts 6-8 s; a query clip is read up to 2 minutes, at most 7,200 frames (60 fps).
 MAX_CLIP_S = 120.0
 MAX_CLIP_FRAMES = 7200
+MAX_HEADER_FPS = 480.0  # beyond any camera's rate: a container's time base read as one
 
 
 class VideoSource:
@@ -68,11 +69,15 @@ class VideoSource:
         if not np.isfinite(fps) or fps <= 0:
             raise InputError(f"video {self.path} has no frame rate in its container")
         demuxed = None
-        if count <= 0 or count > 10 * MAX_CLIP_FRAMES:
+        if count <= 0 or count > 10 * MAX_CLIP_FRAMES or fps > MAX_HEADER_FPS:
             # No usable count in the header: a browser's WebM or a fragmented MP4 has no
-            # duration (OpenCV then reports 0 or garbage); the demuxer counts the frames.
+            # duration (OpenCV then reports 0 or garbage), and a MediaRecorder WebM that has
+            # one has no frame rate, so OpenCV takes its 1 ms time base for 1000 frames/s
+            # (6,532 "frames" for 6.5 s). The demuxer counts the frames and times them.
             demuxed = container_frame_times(self.path, MAX_CLIP_FRAMES + 1)
             count = 0 if demuxed is None else len(demuxed)
+            if fps > MAX_HEADER_FPS and count > 1 and demuxed[-1] > demuxed[0]:
+                fps = (count - 1) / (demuxed[-1] - demuxed[0])
         if count <= 0:
             raise InputError(f"video {self.path} has no frames")
         if count == 1:

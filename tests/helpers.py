@@ -88,3 +88,18 @@ def one_error_line(result) -> str:
     assert len(errors) == 1, result.stderr
     assert "Traceback" not in result.stderr, result.stderr
     return errors[0]
+
+
+def read_frames(video: Path) -> list:
+    """Every frame of a video, decoded by OpenCV (BGR arrays)."""
+    import cv2
+
+    capture = cv2.VideoCapture(str(video))
+    frames = []
+    while True:
+        ok, frame = capture.read()
+        if not ok:
+            break
+        frames.append(frame)
+    capture.release()
+    return frames

@@ -31,7 +31,7 @@ import cv2
 import httpx2
 import numpy as np
 import pytest
-from helpers import REPO
+from helpers import REPO, read_frames
 from playwright.sync_api import sync_playwright
 
 import sweeploc_cli.api as sweeploc
@@ -151,14 +151,7 @@ class FakeSweep:
     tail, looped; and the compass reading that belongs to any moment of it."""
 
     def __init__(self, folder: Path):
-        capture = cv2.VideoCapture(str(folder / "video.mp4"))
-        frames = []
-        while True:
-            ok, frame = capture.read()
-            if not ok:
-                break
-            frames.append(frame)
-        capture.release()
+        frames = read_frames(folder / "video.mp4")
         self.lead, self.tail = round(LEAD_S * FPS), round(TAIL_S * FPS)
         self.sweep_frames = len(frames)
         self.thumbnails = np.array([thumbnail(f) for f in frames])

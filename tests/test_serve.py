@@ -15,11 +15,10 @@ import time
 import xml.etree.ElementTree as ET
 
 import av
-import cv2
 import httpx2
 import pytest
 from fastapi.testclient import TestClient
-from helpers import TINY_SITE, run_cli_subprocess
+from helpers import TINY_SITE, read_frames, run_cli_subprocess
 
 from sweeploc_cli.errors import InputError
 from sweeploc_cli.models.site import load_site
@@ -406,13 +405,7 @@ def browser_like(clip, path, codec: str, live: bool):
     """The clip re-encoded as a browser records it: frames dropped here and there (so the
     frame rate varies) and each kept frame at its own time in ms; `live`: WebM without a
     duration, as MediaRecorder writes it."""
-    capture = cv2.VideoCapture(str(clip / "video.mp4"))
-    images = []
-    while True:
-        ok, image = capture.read()
-        if not ok:
-            break
-        images.append(image)
+    images = read_frames(clip / "video.mp4")
     with av.open(str(path), "w", options={"live": "1"} if live else {}) as out:
         stream = out.add_stream(codec, rate=30)
         stream.width, stream.height, stream.pix_fmt = (
@@ -430,7 +423,6 @@ def browser_like(clip, path, codec: str, live: bool):
                 out.mux(packet)
         for packet in stream.encode():
             out.mux(packet)
-    capture.release()
     return path
 
 

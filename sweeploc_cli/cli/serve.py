@@ -104,8 +104,7 @@ def serve_cmd(
             raise InputError(f"{path} does not exist")
     import uvicorn
 
-    from sweeploc_cli.serve.app import ServeConfig, create_app
-    from sweeploc_cli.serve.workers import WorkerPool
+    from sweeploc_cli.serve.app import ServeConfig, create_app, worker_pool
 
     cores = os.cpu_count() or 1
     workers = workers or cores
@@ -121,12 +120,7 @@ def serve_cmd(
         cors=list(cors),
         keep_uploads=_writable(keep_uploads),
     )
-    pool = WorkerPool(
-        {name: site.folder for name, site in config.sites.items()},
-        config.workers,
-        config.queue,
-        config.threads,
-    )
+    pool = worker_pool(config)
     # SIGTERM before uvicorn sets its own handler (while the workers load) stops cleanly too
     signal.signal(signal.SIGTERM, _interrupted)
     try:

@@ -75,16 +75,17 @@ class ServeConfig:
     keep_uploads: Path | None = None  # a copy of every query's files and answer goes here
 
 
+def worker_pool(config: ServeConfig) -> WorkerPool:
+    """The (not yet started) pool of worker processes that `config` asks for."""
+    sites = {name: site.folder for name, site in config.sites.items()}
+    return WorkerPool(sites, config.workers, config.queue, config.threads)
+
+
 def create_app(config: ServeConfig, pool: WorkerPool | None = None) -> FastAPI:
     """The app. Without a `pool` it makes one from `config`, which starts and stops with the
     app; a given (started) pool is the caller's to stop, so several apps may share one."""
     owned = pool is None
-    pool = pool or WorkerPool(
-        {name: site.folder for name, site in config.sites.items()},
-        config.workers,
-        config.queue,
-        config.threads,
-    )
+    pool = pool or worker_pool(config)
 
     @asynccontextmanager
     async def lifespan(_: FastAPI) -> AsyncIterator[None]:

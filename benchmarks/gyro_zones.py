@@ -11,8 +11,8 @@ Sweeps are simulated at standing positions within `--near-m` (5) of an escalator
 Prints the median position error of both, near the zones and elsewhere, and the targets:
 near the zones, fused at least 30% below compass; elsewhere, no loss.
 
-Run: `python benchmarks/gyro_zones.py [--queries 20] [--site site_packs/mall]` after
-`sweeploc build-site site_packs/mall`.
+Run: `python benchmarks/gyro_zones.py [--queries 20] [--site site_packs/mall/levels/1]`
+after `sweeploc build-site site_packs/mall --level 1`.
 """
 
 from __future__ import annotations
@@ -56,7 +56,7 @@ def error_m(location, truth_xy) -> float | None:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--site", type=Path, default=REPO / "site_packs" / "mall")
+    parser.add_argument("--site", type=Path, default=REPO / "site_packs" / "mall" / "levels" / "1")
     parser.add_argument("--queries", type=int, default=20, help="per group (20)")
     parser.add_argument("--near-m", type=float, default=5.0)
     parser.add_argument("--seed", type=int, default=3)

@@ -216,7 +216,7 @@ def fig13(cfg: Config) -> list[dict]:
 
 
 def fig14(cfg: Config) -> list[dict]:
-    mall = cfg.site_dir / "mall"
+    mall = cfg.site_dir / "mall" / "levels" / "1"  # the paper's mall is one floor
     count = cfg.queries if cfg.quick else 50
     data = cfg.mall
     if not (data / "dataset.json").is_file() and cfg.quick:  # a small set of its own

@@ -100,7 +100,8 @@ def fresh_copy(venue: str, keep: bool) -> Path:
     if site.exists() and not keep:
         shutil.rmtree(site)
     site.mkdir(parents=True, exist_ok=True)
-    shutil.copy2(REPO / "site_packs" / venue / "site.json", site / "site.json")
+    pack = {"mall": "mall/levels/1"}.get(venue, venue)  # the mall's ground floor: one level
+    shutil.copy2(REPO / "site_packs" / pack / "site.json", site / "site.json")
     return site
 
 

@@ -3,8 +3,10 @@
 
     python site_packs/generate_venues.py [--out-dir DIR]
 
-writes DIR/food_plaza/site.json and DIR/mall/site.json (the paper's two test sites) and
-DIR/airport/site.json (the scale issue's airport), DIR defaulting to this folder.
+writes DIR/food_plaza/site.json and the mall (the paper's two test sites; the mall has two
+levels: DIR/mall/site.json lists DIR/mall/levels/1 and DIR/mall/levels/2), and
+DIR/terminal/site.json and DIR/airport/site.json (the scale issue's venues), DIR defaulting to
+this folder.
 Everything is deterministic: the only randomness (stall/shop widths, board sizes, brand
 order) comes from fixed seeds, so re-running rewrites identical files. Each venue is checked
 against the paper's test-site statistics and the script fails if a target is missed.
@@ -141,11 +143,11 @@ MALL_BRANDS = [
 CAMERA = {"size_px": [800, 600], "hfov_deg": 60.0}
 
 
-def airport_brands(count: int, seed: int = 5000) -> list[str]:
-    """`count` simple-icons brands for an airport, none of the paper venues' and no two
-    with one title, drawn with a fixed seed from the whole pack (airlines, shops, services:
-    an airport's signs are everyone's)."""
-    taken = set(FOOD_BRANDS) | set(MALL_BRANDS)
+def airport_brands(count: int, seed: int = 5000, exclude: tuple = ()) -> list[str]:
+    """`count` simple-icons brands for an airport, none of the paper venues' (nor those of
+    `exclude`) and no two with one title, drawn with a fixed seed from the whole pack
+    (airlines, shops, services: an airport's signs are everyone's)."""
+    taken = set(FOOD_BRANDS) | set(MALL_BRANDS) | set(exclude)
     titles = {sip.get_icon(slug).title for slug in taken}
     slugs = []
     for name in sorted(n for n in dir(sip) if n.startswith("SI_")):
@@ -285,18 +287,22 @@ def build_food_plaza() -> Venue:
     return v
 
 
-def build_mall() -> Venue:
+def build_mall(level: int = 1) -> Venue:
     """200 x 80 m mall floor, symmetric about x = 100 and y = 40: a 12 m east-west corridor
     lined with 34 m deep shops, a 32 x 40 m atrium in the middle with escalators and lifts,
-    and 10 m side corridors from the atrium to the north and south entrances."""
-    rng = random.Random(51)
+    and 10 m side corridors from the atrium to the north and south entrances.
+
+    Level 2 is built by the same rules with other shop widths (another seed); its escalators
+    and lifts stand where level 1's do, as they must to join the floors."""
+    rng = random.Random(51 if level == 1 else 50 + level * 1000)
     W, H = 200.0, 80.0
     ax0, ax1, ay0, ay1 = 84.0, 116.0, 20.0, 60.0  # atrium
     cy0, cy1 = 34.0, 46.0  # main corridor
     sx0, sx1 = 95.0, 105.0  # side corridors
     v = Venue(
-        "mall",
-        "Shopping mall floor (200 x 80 m): 12 m main corridor with shops on both "
+        "mall" if level == 1 else f"mall-level-{level}",
+        ("" if level == 1 else f"Level {level} of the mall. ")
+        + "Shopping mall floor (200 x 80 m): 12 m main corridor with shops on both "
         "sides and entrances at both ends, central 32 x 40 m atrium with four escalators "
         "and two lifts, 10 m side corridors to the north and south entrances.",
         6.0,
@@ -592,6 +598,15 @@ VENUES = [
         {"width_m": (2.0, 3.5), "height_m": (0.6, 1.2), "elevation_m": (3.3, 4.2)},
         Target(51, 16000.0, 0.10, 8.4, 0.8),
     ),
+    # The mall's second level (the levels issue): the mall's rules, other brands.
+    (
+        lambda: build_mall(level=2),
+        "mb",
+        airport_brands(51, seed=5102),
+        5102,
+        {"width_m": (2.0, 3.5), "height_m": (0.6, 1.2), "elevation_m": (3.3, 4.2)},
+        Target(51, 16000.0, 0.10, 8.4, 0.8),
+    ),
     # Not paper venues: the scale issue's regional terminal (about 30,000 m2 and 150
     # landmarks) and airport (about 100,000 m2 and 500 landmarks).
     (
@@ -613,6 +628,21 @@ VENUES = [
 ]
 
 
+# Levels are single-level packs in their venue's folder (docs/site-pack.md, "Several levels").
+FOLDERS = {"mall": "mall/levels/1", "mall-level-2": "mall/levels/2"}
+MALL_LEVELS = {
+    "schema": "sweeploc.site",
+    "schema_version": 2,
+    "name": "mall",
+    "description": "Two-level shopping mall (200 x 80 m a floor); escalators and lifts join "
+    "the levels at the same place on both.",
+    "levels": [
+        {"id": "1", "name": "Ground floor", "ordinal": 0, "path": "levels/1"},
+        {"id": "2", "name": "First floor", "ordinal": 1, "path": "levels/2"},
+    ],
+}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out-dir", type=Path, default=Path(__file__).resolve().parent)
@@ -624,7 +654,7 @@ def main() -> None:
     for build, prefix, brands, seed, sizes, target in VENUES:
         site = to_site(build(), prefix, brands, seed, sizes)
         stats = verify(site, target)
-        out = args.out_dir / site["name"] / "site.json"
+        out = args.out_dir / FOLDERS.get(site["name"], site["name"]) / "site.json"
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(dump(site), encoding="utf-8")
         print(
@@ -632,6 +662,9 @@ def main() -> None:
             f"{stats['floor_m2']:.1f} m2, accessible area {stats['accessible_m2']:.1f} m2, "
             f"mean nearest-neighbour landmark distance {stats['mean_nn_m']:.2f} m -> {out}"
         )
+    out = args.out_dir / "mall" / "site.json"
+    out.write_text(dump(MALL_LEVELS), encoding="utf-8")
+    print(f"mall: levels {', '.join(lv['id'] for lv in MALL_LEVELS['levels'])} -> {out}")
 
 
 if __name__ == "__main__":

@@ -17,13 +17,16 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
+from sweeploc_cli import site_runtime
 from sweeploc_cli.core.context import Prior
+from sweeploc_cli.level_choice import MultiLevelSite, open_any_site
 from sweeploc_cli.models import site as site_model
-from sweeploc_cli.site_runtime import Location, PathLike, Settings, Site, Stages, open_site
+from sweeploc_cli.site_runtime import Location, PathLike, Settings, Site, Stages
 
 __all__ = [
     "Location",
     "Site",
+    "MultiLevelSite",
     "open_site",
     "load_site_pack",
     "clip_duration_s",
@@ -34,6 +37,17 @@ __all__ = [
 
 
 # -- looking before opening --------------------------------------------------------------------
+
+
+def open_site(path: PathLike, level: str | None = None) -> Site | MultiLevelSite:
+    """A site opened for queries: its `Site` (pack and build loaded), or for a site with
+    several levels its `MultiLevelSite`, whose `locate` tries each level and keeps the best
+    (`level`: open that level's `Site` alone)."""
+    if level is not None:
+        from sweeploc_cli.models.levels import level_folder
+
+        return site_runtime.open_site(level_folder(path, level))
+    return open_any_site(path)
 
 
 def load_site_pack(path: PathLike) -> site_model.Site:
@@ -62,24 +76,31 @@ def build_site(
     seed: int = 0,
     force: bool = False,
     progress: Any = None,
+    level: str | None = None,
 ) -> dict[str, Any]:
-    """Build (or find up to date) the site's tables, survey and detectors; a summary.
+    """Build (or find up to date) the site's tables, survey and detectors; a summary. A site
+    with several levels builds each (or `level`), {"levels": {id: summary}}.
 
     detectors: the families to train or index (default all: cnn and sift; () for none).
     progress: a `sitebuild.progress.BuildReporter` (the CLI's draws rich bars), or None.
     """
+    from sweeploc_cli.models.levels import level_folders
     from sweeploc_cli.sitebuild.run import build_everything
 
-    return build_everything(
-        site_model.load_site(path),
-        sweeps=sweeps,
-        grid_step_m=grid_step_m,
-        detectors=detectors,
-        survey_per_landmark=survey_per_landmark,
-        seed=seed,
-        force=force,
-        progress=progress,
-    )
+    summaries = {
+        None if lv is None else lv.id: build_everything(
+            site_model.load_site(folder),
+            sweeps=sweeps,
+            grid_step_m=grid_step_m,
+            detectors=detectors,
+            survey_per_landmark=survey_per_landmark,
+            seed=seed,
+            force=force,
+            progress=progress,
+        )
+        for lv, folder in level_folders(path, level)
+    }
+    return summaries[None] if None in summaries else {"levels": summaries}
 
 
 def evaluate(
@@ -96,11 +117,13 @@ def evaluate(
     limit: int | None = None,
     progress: Callable[[str, dict], None] | None = None,
     scheduler: str | None = None,
+    level: str | None = None,
 ) -> dict[str, Any]:
     """Run every query of a data set through each variant; report.json's dict (also written
     to `report_dir`, default eval-DATASET_NAME/). Variants are `NAME:KIND=IMPL,...` specs as
     for `sweeploc eval --variant`; a bad one is listed in `skipped_variants`. scheduler: a
-    Dask scheduler's address, whose workers run the queries (docs/scale.md)."""
+    Dask scheduler's address, whose workers run the queries (docs/scale.md). level: run a
+    site with several levels on this one only (default every level, the best kept)."""
     from sweeploc_cli.evaluate.session import run_evaluation
 
     return run_evaluation(
@@ -116,4 +139,5 @@ def evaluate(
         limit=limit,
         progress=progress,
         scheduler=scheduler,
+        level=level,
     )

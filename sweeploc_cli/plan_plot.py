@@ -26,7 +26,8 @@ CHECK_COLOR = "tab:orange"
 ARROW_M_FRACTION = 0.025  # of the plan's larger side
 
 
-def plot_site_plan(site, path: Path) -> None:
+def plot_site_plan(site, path: Path, level=None) -> None:
+    """site: one site pack; level: the `models.levels.Level` it is, named in the title."""
     figure_cls, canvas_cls = _matplotlib()
     bounds = _view_bounds(site, [])
     height_in = _fig_height(bounds)
@@ -59,7 +60,8 @@ def plot_site_plan(site, path: Path) -> None:
     if site.geography is not None:
         _draw_norths(ax, site.geography, bounds, reach)
     stats = site.statistics()
-    title = (f"{site.name}: {stats['landmarks']} landmarks, floor {stats['floor_area_m2']:.0f} m2, "
+    where = site.name if level is None else f"{site.name}, level {level.label}"
+    title = (f"{where}: {stats['landmarks']} landmarks, floor {stats['floor_area_m2']:.0f} m2, "
              f"accessible {stats['accessible_area_m2']:.0f} m2")  # fmt: skip
     _finish_axes(ax, bounds, title)
     save_figure_atomically(fig, Path(path))

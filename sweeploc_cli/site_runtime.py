@@ -66,6 +66,7 @@ class Location:
     timings_s: dict[str, float]
     stages: dict[str, dict[str, Any]]
     extra: dict[str, Any] = field(default_factory=dict)
+    level: dict[str, Any] | None = None  # a site with levels: which one, how sure (level_choice)
     # What the stages produced, for plots and for looking inside; not part of the JSON.
     artifacts: dict[str, Artifact] = field(default_factory=dict, repr=False, compare=False)
     video: Path | None = field(default=None, repr=False, compare=False)
@@ -112,7 +113,8 @@ class Location:
     def as_dict(self) -> dict[str, Any]:
         """location.json, exactly as `sweeploc locate --json` prints it."""
         known = {key: getattr(self, key) for key in _LOCATION_KEYS}
-        return {**known, **self.extra, "timings_s": self.timings_s, "stages": self.stages}
+        level = {} if self.level is None else {"level": self.level}
+        return {**known, **level, **self.extra, "timings_s": self.timings_s, "stages": self.stages}
 
 
 class Site:

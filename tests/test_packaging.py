@@ -16,7 +16,8 @@ def test_bundled_sites_are_found_by_name_from_anywhere(tmp_path):
     assert {"food_plaza", "mall"} <= set(bundled_site_names())
     result = run_cli("validate-site", "mall", "--json", cwd=tmp_path)
     assert result.returncode == 0, result.stderr
-    assert json.loads(result.stdout)["landmarks"] == 51
+    levels = json.loads(result.stdout)["levels"]  # the mall has two levels, both installed
+    assert {k: v["landmarks"] for k, v in levels.items()} == {"1": 51, "2": 51}
     listed = json.loads(run_cli("sites", "--json", cwd=tmp_path).stdout)["sites"]
     assert {row["name"] for row in listed} >= {"food_plaza", "mall"}
     assert all(isinstance(row["built"], bool) for row in listed)

@@ -111,7 +111,8 @@ def test_malformed_json_is_one_problem(tmp_path):
 
 @pytest.mark.parametrize(
     "name, landmarks, area, nn",
-    [("food_plaza", 55, 3500, 3.7), ("mall", 51, 16000, 8.4), ("terminal", 147, 30000, 7.8),
+    [("food_plaza", 55, 3500, 3.7), ("mall/levels/1", 51, 16000, 8.4),
+     ("mall/levels/2", 51, 16000, 8.4), ("terminal", 147, 30000, 7.8),
      ("airport", 496, 100000, 7.6)],
 )  # fmt: skip
 def test_bundled_venues_meet_their_statistics(name, landmarks, area, nn):
@@ -126,11 +127,11 @@ def test_bundled_venues_meet_their_statistics(name, landmarks, area, nn):
 def test_bundled_venues_use_different_brands():
     slugs = [
         {lm.logo.slug for lm in load_site(REPO / "site_packs" / name).landmarks}
-        for name in ("food_plaza", "mall", "airport", "terminal")
+        for name in ("food_plaza", "mall/levels/1", "airport", "terminal", "mall/levels/2")
     ]
-    assert [len(s) for s in slugs] == [55, 51, 496, 147]
+    assert [len(s) for s in slugs] == [55, 51, 496, 147, 51]
     assert not slugs[0] & slugs[1]
-    assert not (slugs[2] | slugs[3]) & (slugs[0] | slugs[1])  # airports share a brand pool
+    assert not (slugs[2] | slugs[3] | slugs[4]) & (slugs[0] | slugs[1])  # drawn from the rest
 
 
 @pytest.mark.parametrize("name, count, hall_depth_m", [("airport", 14, 100), ("terminal", 3, 80)])
@@ -142,7 +143,7 @@ def test_the_airports_have_moving_walkway_zones_in_their_piers(name, count, hall
 
 
 def test_mall_has_escalator_disturbance_zones():
-    site = load_site(REPO / "site_packs" / "mall")
+    site = load_site(REPO / "site_packs" / "mall" / "levels" / "1")
     kinds = {z.kind for z in site.magnetic_zones}
     assert "escalator" in kinds
 

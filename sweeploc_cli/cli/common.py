@@ -139,11 +139,18 @@ def progress_bar() -> ProgressBar:
     )
 
 
-def load_site_or_fail(path):
+def level_option(help_text: str):
+    """`--level ID`: which level of a site with several levels a command works on."""
+    return click.option("--level", "level", metavar="ID", default=None, help=help_text)
+
+
+def load_site_or_fail(path, level: str | None = None):
+    """The site pack at `path` (its level `level`, for a site with several levels)."""
+    from sweeploc_cli.models.levels import level_folder
     from sweeploc_cli.models.site import load_site
 
     try:
-        return load_site(path)
+        return load_site(level_folder(path, level))
     except SiteError as exc:
         if len(exc.problems) > 1:
             raise SiteError(
@@ -156,13 +163,25 @@ def load_site_or_fail(path):
         raise
 
 
-def open_site_or_fail(path, registry=None):
-    """The api.Site of `path` (site pack and build loaded), or one clear line why not."""
+def open_site_or_fail(path, registry=None, level: str | None = None, any_level: bool = False):
+    """The api.Site of `path` (site pack and build loaded), or one clear line why not.
+
+    A site with several levels gives its level `level`; without one, a `MultiLevelSite` when
+    the command can choose the level itself (`any_level`), else the line asking for --level.
+    """
+    from sweeploc_cli.level_choice import MultiLevelSite
+    from sweeploc_cli.models.levels import read_levels
     from sweeploc_cli.site_runtime import Site
     from sweeploc_cli.sitebuild.tables import load_site_build
 
-    model = load_site_or_fail(path)
-    return Site(model, load_site_build(model), registry)
+    def open_one(folder):
+        model = load_site_or_fail(folder)
+        return Site(model, load_site_build(model), registry)
+
+    levels = read_levels(path)
+    if levels is not None and any_level:
+        return MultiLevelSite(levels, opener=open_one)
+    return open_one(load_site_or_fail(path, level).folder)
 
 
 def emit_json(obj) -> None:

@@ -15,7 +15,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from sweeploc_cli.cli.common import (
     emit_json,
     group_settings,
-    load_site_or_fail,
+    level_option,
     stderr,
     stdout,
 )
@@ -72,6 +72,7 @@ def register(cli: click.Group) -> None:
     "(needs sweeploc[dask] and a shared file system: docs/scale.md).",
 )
 @click.option("--limit", type=click.IntRange(min=1), help="Evaluate only the first N queries.")
+@level_option("Run on this level only (default: a site's every level, the best kept per query).")
 @click.option("--json", "as_json", is_flag=True, help="Print report.json instead of the table.")
 def eval_cmd(
     dataset,
@@ -85,16 +86,18 @@ def eval_cmd(
     plots,
     scheduler,
     limit,
+    level,
     as_json,
 ) -> None:
     """Localize every query of DATASET on SITE and report the paper's metrics per variant.
 
     --stage and --set apply to every variant; a variant's own choices override them.
     """
+    from sweeploc_cli.cli.sites import each_level
     from sweeploc_cli.evaluate.report import report_table
     from sweeploc_cli.evaluate.session import run_evaluation
 
-    load_site_or_fail(site)  # one line for an invalid site
+    each_level(site, level)  # one line for an invalid site (or level)
     with _EvalBar() as bar:
         try:
             report = run_evaluation(
@@ -111,6 +114,7 @@ def eval_cmd(
                 progress=bar.query_done,
                 started=bar.start_queries,
                 scheduler=scheduler,
+                level=level,
             )
         except KeyboardInterrupt:
             bar.stop()

@@ -18,6 +18,7 @@ from sweeploc_cli.cli.common import (
     StageSetting,
     emit_json,
     group_settings,
+    level_option,
     open_site_or_fail,
     progress_bar,
     stderr,
@@ -150,11 +151,13 @@ def stages_cmd(as_json: bool, markdown: bool) -> None:
     is_flag=True,
     help="Build the site first if its build or the chosen detector is missing or stale.",
 )
+@level_option("The level the sweep was taken on (default: each level is tried, the best kept).")
 @output_options
 def locate_cmd(
     video,
     compass,
     site,
+    level,
     choices,
     settings,
     work,
@@ -175,6 +178,7 @@ def locate_cmd(
     from sweeploc_cli.core.registry import stage_registry
     from sweeploc_cli.core.selection import check_forced_kinds, resolve_selection
     from sweeploc_cli.core.stage import KINDS
+    from sweeploc_cli.level_choice import MultiLevelSite
     from sweeploc_cli.models.recording import is_recording
 
     if compass is None and not is_recording(video):
@@ -193,13 +197,22 @@ def locate_cmd(
         from sweeploc_cli.cli.sites import build_if_needed
 
         build_if_needed(site, choices, registry)
-    loaded = open_site_or_fail(site, registry)
+    loaded = open_site_or_fail(site, registry, any_level=True)
     _check_plot_path(plot)
     work = work or Path(video).with_suffix(".sweeploc")
-    with localizing_bar(len(KINDS)) as tell:
+    on_levels = {}
+    if isinstance(loaded, MultiLevelSite):
+        if level is not None:
+            loaded.levels.level(level)  # an unknown id fails before any stage runs
+        on_levels = {"level": level}
+    elif level is not None:
+        raise InputError(f"site {site} has one level; --level {level} does not apply")
+    runs = len(loaded.level_ids) if on_levels and level is None else 1
+    with localizing_bar(len(KINDS) * runs) as tell:
         location = loaded.locate(
             video,
             compass,
+            **on_levels,
             stages=dict(choices),
             settings=group_settings(settings),
             work=work,
@@ -252,6 +265,8 @@ def localizing_bar(stages: int):
 
 def report_location(site, location, as_json: bool, plot: Path | None) -> None:
     """Print the location (or its JSON), write the plot, and exit 1 when not localized."""
+    if location.level is not None and hasattr(site, "levels"):  # a MultiLevelSite
+        site = site.level(location.level["id"])
     if plot is not None:
         site.plot(location, plot)
     loc = location.as_dict()
@@ -303,6 +318,10 @@ def _print_location(site, loc: dict) -> None:
         spread = loc.get("uncertainty_m")
         spread = "" if spread is None else f" +- {spread:.2f} m"
         stdout.print(f"position ({x:.2f}, {y:.2f}) m{spread}{extra}")
+    if loc.get("level"):
+        level = loc["level"]
+        how = "given" if level["chosen_by"] == "given" else f"confidence {level['confidence']:.2f}"
+        stdout.print(f"level {level['id']} ({level['name']}), {how}")
     t = loc["timings_s"]
     stdout.print("time: " + ", ".join(f"{k} {v:.3f} s" for k, v in t.items()))
 
@@ -385,12 +404,13 @@ def run_stage_cmd(kind, run, choices, settings, only, as_json, plot) -> None:
 @click.option("--site", type=click.Path(path_type=Path), required=True)
 @stage_options
 @click.option("--prior", type=PRIOR, help="Rough position X,Y,RADIUS (m).")
+@level_option("The level of a site with several levels the observations are on.")
 @output_options
-def triangulate_cmd(observations, site, choices, settings, prior, as_json, plot) -> None:
+def triangulate_cmd(observations, site, choices, settings, prior, level, as_json, plot) -> None:
     """Run filter and locate alone on landmark observations from your own recogniser."""
     from sweeploc_cli.stagekit.observations import read_observations
 
-    loaded = open_site_or_fail(site)
+    loaded = open_site_or_fail(site, level=level)
     identify = read_observations(observations, loaded.landmark_ids)
     selection_check = {"stages": dict(choices), "settings": group_settings(settings)}
     loaded.selection(**selection_check, kinds=("filter", "locate"))  # fail fast

@@ -13,6 +13,7 @@ from sweeploc_cli.cli.common import (
     SIZE,
     FiniteFloat,
     emit_json,
+    level_option,
     load_site_or_fail,
     progress_bar,
     stdout,
@@ -131,9 +132,10 @@ def _sim_params(kwargs, **extra):
 @sim_options
 @format_options
 @click.option("--force", is_flag=True, help="Replace a clip already in --out.")
+@level_option("The level of a site with several levels to render on.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 def simulate(
-    site, out, at, seed, fmt, video_delay_s, timed_metadata, force, as_json, **kwargs
+    site, out, at, seed, fmt, video_delay_s, timed_metadata, force, level, as_json, **kwargs
 ) -> None:
     """Render one sweep video with its compass log and ground truth."""
     from sweeploc_cli.sim.clip import (
@@ -144,7 +146,7 @@ def simulate(
     )
     from sweeploc_cli.sim.phone_exports import ExportOptions, simulate_recording
 
-    loaded = load_site_or_fail(site)
+    loaded = load_site_or_fail(site, level)
     params = _sim_params(kwargs, at=at, seed=seed)
     params.validate()
     # before the progress bar starts, so a bad --at or a taken --out is a single line
@@ -239,16 +241,23 @@ def _print_clip_summary(s: dict) -> None:
     help="Render the clips on this Dask cluster's workers (docs/scale.md).",
 )
 @click.option("--force", is_flag=True, help="Replace a data set already in --out.")
+@level_option("Render on this level (default: a site's levels in turn, query by query).")
 @click.option("--json", "as_json", is_flag=True, help="Print dataset.json's content.")
 def make_dataset_cmd(
     site, queries, seed, out, fmt, video_delay_s, timed_metadata, jobs, scheduler, force,
-    as_json, **kwargs,
+    level, as_json, **kwargs,
 ) -> None:  # fmt: skip
     """Simulate QUERIES sweeps spread over the site, listed in OUT/dataset.json."""
+    from sweeploc_cli.models.levels import level_folders, read_levels
     from sweeploc_cli.sim.dataset_writer import make_dataset, refuse_existing_dataset
     from sweeploc_cli.sim.phone_exports import ExportOptions
 
-    loaded = load_site_or_fail(site)
+    levels = read_levels(site)
+    loaded = (
+        load_site_or_fail(site)
+        if levels is None
+        else [(lv.id, load_site_or_fail(folder)) for lv, folder in level_folders(site, level)]
+    )
     params = _sim_params(kwargs)
     params.validate()
     if not force:  # before the progress bar starts: a single line
@@ -267,6 +276,7 @@ def make_dataset_cmd(
             export=ExportOptions(video_delay_s, timed_metadata),
             jobs=jobs,
             scheduler=scheduler,
+            venue_name=None if levels is None else levels.name,
         )
     if as_json:
         emit_json(dataset)
@@ -284,12 +294,13 @@ def make_dataset_cmd(
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.option("--size", type=SIZE, help="Photo size WxH (default the site's camera).")
 @click.option("--out", "out", type=click.Path(path_type=Path), required=True)
+@level_option("The level of a site with several levels to photograph.")
 @click.option("--json", "as_json", is_flag=True, help="Print a summary as JSON.")
-def survey(site, per_landmark, seed, size, out, as_json) -> None:
+def survey(site, per_landmark, seed, size, out, level, as_json) -> None:
     """Render survey photos of every landmark with COCO box annotations."""
     from sweeploc_cli.sim.survey import survey_site
 
-    loaded = load_site_or_fail(site)
+    loaded = load_site_or_fail(site, level)
     if size is not None and min(size) < 16:
         raise click.BadParameter(
             "frames must be at least 16 pixels on each side", param_hint="--size"

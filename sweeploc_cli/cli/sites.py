@@ -12,6 +12,7 @@ from rich.table import Table
 from sweeploc_cli.cli.common import (
     FiniteFloat,
     emit_json,
+    level_option,
     load_site_or_fail,
     progress_bar,
     stdout,
@@ -28,69 +29,92 @@ def register(cli: click.Group) -> None:
     cli.add_command(check_survey_cmd)
 
 
+def each_level(site: Path, level: str | None):
+    """(level, site pack) for every level a command visits: all of a site with several levels
+    (or the one named by --level), or the one site pack."""
+    from sweeploc_cli.models.levels import level_folders
+
+    return [(lv, load_site_or_fail(folder)) for lv, folder in level_folders(site, level)]
+
+
 @click.command("check-survey")
 @click.argument("site", type=click.Path(path_type=Path))
+@level_option("Check this level's survey only (default: every level's).")
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
-def check_survey_cmd(site: Path, as_json: bool) -> None:
+def check_survey_cmd(site: Path, level: str | None, as_json: bool) -> None:
     """Check the survey photos in SITE/survey/; exit 1 if the detectors would refuse them."""
     from sweeploc_cli.errors import InputError
     from sweeploc_cli.sitebuild.detectors import own_survey
     from sweeploc_cli.vision.survey_check import check_survey
 
-    loaded = load_site_or_fail(site)
-    folder = own_survey(loaded)
-    if folder is None:
-        raise InputError(f"{loaded.folder} has no survey/annotations.json (docs/site-pack.md)")
-    report = check_survey(folder, [lm.id for lm in loaded.landmarks])
+    reports = []
+    for lv, loaded in each_level(site, level):
+        folder = own_survey(loaded)
+        if folder is None:
+            raise InputError(f"{loaded.folder} has no survey/annotations.json (docs/site-pack.md)")
+        reports.append((lv, folder, check_survey(folder, [lm.id for lm in loaded.landmarks])))
     if as_json:
-        emit_json(report.as_dict())
+        if len(reports) == 1:  # one site pack, or the level asked for
+            emit_json(reports[0][2].as_dict())
+        else:
+            emit_json({"levels": {lv.id: r.as_dict() for lv, _, r in reports}})
     else:
-        counts = sorted(report.photos_per_landmark.values())
-        fewest = f", fewest per landmark {counts[0]}" if counts else ""
-        click.echo(f"{folder}: {report.photos} photos, {report.boxes} boxes{fewest}")
-        for kind, lines in (("error", report.errors), ("warning", report.warnings)):
-            for line in lines:
-                click.echo(f"  {kind}: {line}")
-        click.echo("refused by build-site" if report.errors else "usable")
-    if report.errors:
+        for _, folder, report in reports:
+            _print_survey_report(folder, report)
+    if any(report.errors for _, _, report in reports):
         sys.exit(1)
+
+
+def _print_survey_report(folder: Path, report) -> None:
+    counts = sorted(report.photos_per_landmark.values())
+    fewest = f", fewest per landmark {counts[0]}" if counts else ""
+    click.echo(f"{folder}: {report.photos} photos, {report.boxes} boxes{fewest}")
+    for kind, lines in (("error", report.errors), ("warning", report.warnings)):
+        for line in lines:
+            click.echo(f"  {kind}: {line}")
+    click.echo("refused by build-site" if report.errors else "usable")
 
 
 @click.command("plan")
 @click.argument("site", type=click.Path(path_type=Path))
+@level_option("Draw this level (default: every level, one image each, OUT-level-ID.png).")
 @click.option("--out", type=click.Path(path_type=Path), required=True,
               help="The image to write (.png, .svg or .pdf).")  # fmt: skip
-def plan_cmd(site: Path, out: Path) -> None:
+def plan_cmd(site: Path, level: str | None, out: Path) -> None:
     """Draw a site's floor plan, landmarks and magnetic zones, to check it at a glance."""
     from sweeploc_cli.plan_plot import plot_site_plan
 
-    plot_site_plan(load_site_or_fail(site), out)
-    click.echo(str(out))
+    levels = each_level(site, level)
+    for lv, loaded in levels:
+        path = out if len(levels) == 1 else out.with_stem(f"{out.stem}-level-{lv.id}")
+        plot_site_plan(loaded, path, level=lv)
+        click.echo(str(path))
 
 
 @click.command("sites")
 @click.option("--json", "as_json", is_flag=True, help="Print the list as JSON.")
 def sites_cmd(as_json: bool) -> None:
     """List the bundled site packs (SITE may be their name) and whether they are built."""
-    from sweeploc_cli.models.site import bundled_site, bundled_site_names, load_site
+    from sweeploc_cli.models.site import bundled_site, bundled_site_names
     from sweeploc_cli.sitebuild.tables import find_site_build
 
     rows = []
     for name in bundled_site_names():
-        site = load_site(bundled_site(name))
-        build, _ = find_site_build(site)
-        stats = site.statistics()
-        rows.append(
-            {
-                "name": name,
-                "landmarks": stats["landmarks"],
-                "floor_area_m2": stats["floor_area_m2"],
-                "folder": str(site.folder),
-                "built": build is not None,
-                "build": None if build is None else str(build),
-                "detectors": [] if build is None else sorted(_built_families(build, site)),
-            }
-        )
+        for level, site in each_level(bundled_site(name), None):  # a row per level
+            build, _ = find_site_build(site)
+            stats = site.statistics()
+            rows.append(
+                {
+                    "name": name,
+                    "level": None if level is None else level.id,
+                    "landmarks": stats["landmarks"],
+                    "floor_area_m2": stats["floor_area_m2"],
+                    "folder": str(site.folder),
+                    "built": build is not None,
+                    "build": None if build is None else str(build),
+                    "detectors": [] if build is None else sorted(_built_families(build, site)),
+                }
+            )
     if as_json:
         emit_json({"sites": rows})
         return
@@ -99,9 +123,8 @@ def sites_cmd(as_json: bool) -> None:
         table.add_column(col)
     for r in rows:
         built = ("yes: " + ", ".join(r["detectors"] or ["tables only"])) if r["built"] else "no"
-        table.add_row(
-            r["name"], str(r["landmarks"]), f"{r['floor_area_m2']:.0f}", built, r["folder"]
-        )
+        name = r["name"] if r["level"] is None else f"{r['name']} (level {r['level']})"
+        table.add_row(name, str(r["landmarks"]), f"{r['floor_area_m2']:.0f}", built, r["folder"])
     stdout.print(table)
 
 
@@ -114,33 +137,54 @@ def _built_families(build: Path, site) -> list[str]:
 
 @click.command("validate-site")
 @click.argument("site", type=click.Path(path_type=Path))
+@level_option("Check this level only (default: every level of a site with several).")
 @click.option("--json", "as_json", is_flag=True, help="Print statistics and problems as JSON.")
-def validate_site(site: Path, as_json: bool) -> None:
+def validate_site(site: Path, level: str | None, as_json: bool) -> None:
     """Check a site pack; print its statistics or every problem found (exit 1 if any)."""
+    from sweeploc_cli.models.levels import level_folders
+
+    reports = [(lv, _validation(folder)) for lv, folder in level_folders(site, level)]
+    if as_json:
+        if len(reports) == 1:  # one site pack, or the level asked for
+            emit_json(reports[0][1])
+        else:
+            emit_json({"levels": {lv.id: report for lv, report in reports}})
+    else:
+        for lv, report in reports:
+            _print_validation(lv, report)
+    if any(report["problems"] for _, report in reports):
+        sys.exit(1)
+
+
+def _validation(folder: Path) -> dict:
+    """validate-site's JSON for one site pack: statistics, problems and what to check."""
     from sweeploc_cli.models.site import check_site, site_json_path, things_to_check
 
-    loaded, problems = check_site(site)
+    loaded, problems = check_site(folder)
     stats = loaded.statistics() if loaded is not None else {}
     notes = things_to_check(loaded) if loaded is not None else []
-    if as_json:
-        emit_json({**stats, "landmarks": stats.get("landmarks"), "problems": problems,
-                   "to_check": notes})  # fmt: skip
-    elif problems:
-        click.echo(f"{site_json_path(site)}: {len(problems)} problem(s)")
+    return {**stats, "landmarks": stats.get("landmarks"), "problems": problems,
+            "to_check": notes, "site_json": str(site_json_path(folder))}  # fmt: skip
+
+
+def _print_validation(level, report: dict) -> None:
+    problems, notes = report["problems"], report["to_check"]
+    if problems:
+        click.echo(f"{report['site_json']}: {len(problems)} problem(s)")
         for problem in problems:
             click.echo(f"  {problem}")
-    else:
-        table = Table(title=f"site {stats['name']}", show_header=False)
-        for key, value in stats.items():
+        return
+    title = f"site {report['name']}" + ("" if level is None else f", level {level.label}")
+    table = Table(title=title, show_header=False)
+    for key, value in report.items():
+        if key not in ("problems", "to_check", "site_json"):
             table.add_row(key, str(value))
-        stdout.print(table)
-        stdout.print("valid")
-        if notes:
-            stdout.print(f"to check ({len(notes)}):")
-            for note in notes:
-                stdout.print(f"  {note}", markup=False, highlight=False)
-    if problems:
-        sys.exit(1)
+    stdout.print(table)
+    stdout.print("valid")
+    if notes:
+        stdout.print(f"to check ({len(notes)}):")
+        for note in notes:
+            stdout.print(f"  {note}", markup=False, highlight=False)
 
 
 @click.command("build-site")
@@ -176,31 +220,42 @@ def validate_site(site: Path, as_json: bool) -> None:
 )
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.option("--force", is_flag=True, help="Rebuild even if a current build exists.")
+@level_option("Build this level only (default: every level of a site with several).")
 @click.option("--json", "as_json", is_flag=True)
 def build_site_cmd(
-    site, sweeps, grid_step_m, detector, survey_per_landmark, seed, force, as_json
+    site, sweeps, grid_step_m, detector, survey_per_landmark, seed, force, level, as_json
 ) -> None:
     """Build a site: HMM transitions, visibility tables, survey and detectors (all cached)."""
     from sweeploc_cli.sitebuild.run import build_everything
 
-    loaded = load_site_or_fail(site)
     families = {"all": None, "none": []}.get(detector, [detector])  # all: what can be built
-    with progress_bar() as bar:
-        summary = build_everything(
-            loaded,
-            sweeps=sweeps,
-            grid_step_m=grid_step_m,
-            detectors=families,
-            survey_per_landmark=survey_per_landmark,
-            seed=seed,
-            force=force,
-            progress=rich_build_reporter(bar, survey_per_landmark * len(loaded.landmarks)),
-        )
+    summaries = []
+    for lv, loaded in each_level(site, level):  # each level is a site pack with its own build
+        with progress_bar() as bar:
+            summary = build_everything(
+                loaded,
+                sweeps=sweeps,
+                grid_step_m=grid_step_m,
+                detectors=families,
+                survey_per_landmark=survey_per_landmark,
+                seed=seed,
+                force=force,
+                progress=rich_build_reporter(bar, survey_per_landmark * len(loaded.landmarks)),
+            )
+        summaries.append((lv, loaded, summary))
+        if not as_json:
+            _print_build(lv, loaded, summary)
     if as_json:
-        emit_json(summary)
-        return
+        if len(summaries) == 1:
+            emit_json(summaries[0][2])
+        else:
+            emit_json({"levels": {lv.id: summary for lv, _, summary in summaries}})
+
+
+def _print_build(level, loaded, summary: dict) -> None:
     verb = "up to date" if summary["reused"] else "built"
-    stdout.print(f"site {loaded.name} {verb}: {summary['build']}")
+    where = "" if level is None else f" (level {level.label})"
+    stdout.print(f"site {loaded.name}{where} {verb}: {summary['build']}")
     for d in summary["detectors"]:
         how = "up to date" if d["reused"] else f"built in {d['elapsed_s']:.0f} s"
         stdout.print(f"detector {d['detector']} {how}: {d['folder']}")

@@ -69,6 +69,7 @@ class DatasetQuery:
     truth_path: Path
     truth: Truth | None = None
     problem: str | None = None
+    level: str | None = None  # the level it was taken on, for a site with several
 
     @property
     def is_recording(self) -> bool:
@@ -102,7 +103,8 @@ class Dataset:
 
 
 def load_dataset(root: Path, site=None, limit: int | None = None) -> Dataset:
-    """Read DATASET/dataset.json; check each query's files and truth (against `site` if given).
+    """Read DATASET/dataset.json; check each query's files and truth (against `site` if given:
+    a site pack, or a site's levels as {level id: site pack}, each query checked on its own).
 
     A missing or malformed dataset.json is an InputError; a bad query only gets a `problem`.
     """
@@ -154,6 +156,9 @@ def _query(root: Path, n: int, entry) -> DatasetQuery:
     if names.get("recording"):  # a phone app's export holds the video and the compass log
         files["video"], files["compass"] = folder / names["recording"], None
     query = DatasetQuery(qid, folder, files["video"], files["compass"], files["truth"])
+    level = entry.get("level")
+    if level is not None:
+        query.level = str(level)
     if bad_name:
         query.problem = f"query {qid}: its {bad_name[0]} {bad_name[1]}"
         return query
@@ -184,6 +189,11 @@ def _check_query(query: DatasetQuery, site) -> str | None:
         query.truth = Truth.from_dict(read_json_file(query.truth_path))
     except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError, AttributeError) as exc:
         return f"truth {query.truth_path.name} is unusable: {exc}"
+    if isinstance(site, dict):  # a site's levels; a query that does not say its level is
+        # checked on the first (its level's choice is then not scored)
+        site = site.get(query.level) if query.level is not None else next(iter(site.values()))
+        if site is None:
+            return f"query {query.id} is on level {query.level}, not one of the site's"
     if site is not None:
         import shapely
 

@@ -134,6 +134,23 @@ def summarise(rows: list[dict]) -> dict:
         "landmarks_used_mean": _round(np.mean(used)) if used else None,
         "error_to_crb_mean": _round(np.mean(ratios)) if ratios else None,
         "stage_median_s": {k: _round(np.median(v)) for k, v in stage_s.items()},
+        **_level_accuracy(ran),
+    }
+
+
+def _level_accuracy(ran: list[dict]) -> dict:
+    """A site with several levels: how often the level kept is the query's, over the
+    localized queries (what a user is told) and over all that say their level."""
+    judged = [r for r in ran if r.get("level_correct") is not None]
+    if not judged:
+        return {}
+    localized = [r for r in judged if r["success"]]
+    return {
+        "level_accuracy": _round(np.mean([r["level_correct"] for r in localized]))
+        if localized
+        else None,
+        "level_accuracy_all": _round(np.mean([r["level_correct"] for r in judged])),
+        "level_confidence_mean": _mean(localized, "level_confidence"),
     }
 
 

@@ -114,13 +114,16 @@ def report_table(report: dict):
     from rich.table import Table
 
     table = Table(title=f"{report['dataset']['name']} on {report['site']['name']}")
-    for header, _, _ in COLUMNS:
+    columns = list(COLUMNS)
+    if any("level_accuracy" in m for m in report["variants"].values()):
+        columns.insert(5, ("level", "level_accuracy", "{:.1%}"))  # a site with several levels
+    for header, _, _ in columns:
         table.add_column(header, justify="left" if header == "variant" else "right")
     for name, metrics in report["variants"].items():
         seconds = sum(metrics["stage_median_s"].values()) or None
         within = {f"within_{d}": share for d, share in (metrics.get("within_m") or {}).items()}
         metrics = {**metrics, **within, "name": name, "seconds_per_query": seconds}
-        table.add_row(*(_cell(metrics.get(key), fmt) for _, key, fmt in COLUMNS))
+        table.add_row(*(_cell(metrics.get(key), fmt) for _, key, fmt in columns))
     return table
 
 

@@ -30,6 +30,7 @@ from sweeploc_cli.evaluate.metrics import (
 from sweeploc_cli.paths import safe_file_name
 
 if TYPE_CHECKING:
+    from sweeploc_cli.level_choice import MultiLevelSite
     from sweeploc_cli.site_runtime import Location, Site
 
 log = logging.getLogger(__name__)
@@ -104,16 +105,17 @@ def _tell(progress, query_id: str, rows: dict) -> None:
         progress(query_id, rows)
 
 
-def open_site_once(path: Path) -> Site:
+def open_site_once(path: Path) -> Site | MultiLevelSite:
     """The worker's open Site for `path`: loaded (with its detectors) for the first query only,
     and again when its site.json or build changed (a Dask worker outlives one eval)."""
-    from sweeploc_cli.site_runtime import open_site
+    from sweeploc_cli.level_choice import open_any_site
 
     folder = Path(path).resolve()
-    key = (folder, *(_stamp(folder / name) for name in ("site.json", "build/build.json")))
+    files = ("site.json", "build/build.json", "levels/*/site.json", "levels/*/build/build.json")
+    key = (folder, *(_stamp(p) for pattern in files for p in sorted(folder.glob(pattern))))
     if key not in _OPEN_SITES:
         _OPEN_SITES.clear()  # one site per worker at a time: its detectors are big
-        _OPEN_SITES[key] = open_site(folder)
+        _OPEN_SITES[key] = open_any_site(folder)
     return _OPEN_SITES[key]
 
 
@@ -127,8 +129,12 @@ def _stamp(path: Path) -> tuple[int, int] | None:
 
 def evaluate_query(plan: EvalPlan, query: DatasetQuery) -> dict:
     """{variant: row} for one query; a problem becomes the rows' `error`, never an exception."""
+    from sweeploc_cli.level_choice import MultiLevelSite
+
     try:
         site = open_site_once(plan.site)
+        if isinstance(site, MultiLevelSite):
+            return _evaluate_on_levels(plan, site, query)
         ctx = site.open_query(query.video, query.compass)
     except SweepLocError as exc:
         return _all_failed(plan, query, str(exc))
@@ -144,6 +150,55 @@ def evaluate_query(plan: EvalPlan, query: DatasetQuery) -> dict:
     }
     write_json_atomic(plan.rows_path(query.id), {"query": query.id, "variants": rows})
     return rows
+
+
+def _evaluate_on_levels(plan: EvalPlan, site: MultiLevelSite, query: DatasetQuery) -> dict:
+    """evaluate_query on a site with several levels: each variant runs on every level, the
+    best level is kept (level_choice.py) and the row says whether it is the query's."""
+    from sweeploc_cli.core.workspace import Workspace
+    from sweeploc_cli.level_choice import choose_level, with_level
+
+    contexts = {
+        level_id: site.level(level_id).open_query(query.video, query.compass)
+        for level_id in site.level_ids
+    }
+    any_ctx = next(iter(contexts.values()))
+    scale = 1.0
+    if query.truth.image_width_px and any_ctx.video is not None:
+        scale = any_ctx.video.info.width / query.truth.image_width_px
+    folder = plan.run_folder(query.id)
+    rows = {}
+    for name, selection in plan.selections.items():
+        try:
+            locations = site.run_levels(
+                contexts, selection, lambda level_id: Workspace(folder / "levels" / level_id)
+            )
+            choice = choose_level(site.levels, locations)
+            location = with_level(locations, choice)
+            row = query_row(query, name, location, scale)
+        except SweepLocError as exc:
+            rows[name] = failed_row(query.id, name, str(exc))
+            continue
+        except Exception as exc:  # one variant's crash must not stop the others
+            log.warning("query %s, variant %s: %s", query.id, name, traceback.format_exc())
+            rows[name] = failed_row(query.id, name, f"internal error: {type(exc).__name__}: {exc}")
+            continue
+        # What the query cost: the stages on every level, not only on the level kept.
+        row["stage_s"] = _summed_timings(loc for loc in locations.values() if loc is not None)
+        rows[name] = row
+        if plan.plot_queries:
+            _plot_query(plan, site.level(choice.level.id), query, name, location)
+    write_json_atomic(plan.rows_path(query.id), {"query": query.id, "variants": rows})
+    return rows
+
+
+def _summed_timings(locations) -> dict[str, float]:
+    total: dict[str, float] = {}
+    for location in locations:
+        for kind, seconds in location.timings_s.items():
+            if kind != "total":
+                total[kind] = total.get(kind, 0.0) + seconds
+    return total
 
 
 def _all_failed(plan: EvalPlan, query: DatasetQuery, reason: str) -> dict:
@@ -208,6 +263,22 @@ def query_row(query: DatasetQuery, variant: str, result: Location, scale: float 
         "found_sequence": found,
         "stage_s": {kind: t for kind, t in result.timings_s.items() if kind != "total"},
         "stages": {kind: s["impl"] for kind, s in result.stages.items()},
+        **_level_fields(query, result),
+    }
+
+
+def _level_fields(query: DatasetQuery, result: Location) -> dict:
+    """A site with several levels: the level kept, how sure, and whether it is the query's."""
+    if result.level is None:
+        return {}
+    chosen, truth = result.level["id"], query.level
+    return {
+        "level": chosen,
+        "level_confidence": result.level["confidence"],
+        "level_chosen_by": result.level["chosen_by"],
+        "true_level": truth,
+        # not localized anywhere: the level "kept" is no choice, so it is not right either
+        "level_correct": None if truth is None else bool(result.success and chosen == truth),
     }
 
 

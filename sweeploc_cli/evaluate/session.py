@@ -22,7 +22,8 @@ from sweeploc_cli.evaluate.dataset_reader import load_dataset
 from sweeploc_cli.evaluate.report import build_report, plot_error_cdf, write_report
 from sweeploc_cli.evaluate.runner import EvalPlan, evaluate
 from sweeploc_cli.evaluate.variants import DEFAULT_VARIANT, PAPER_VARIANTS, Variant, parse_variant
-from sweeploc_cli.models.site import load_site
+from sweeploc_cli.models.levels import level_folders, read_levels
+from sweeploc_cli.models.site import Site, load_site
 from sweeploc_cli.models.site_build import SiteBuild
 from sweeploc_cli.sitebuild.tables import load_site_build
 
@@ -46,8 +47,13 @@ def run_evaluation(
     started: Callable[[EvalPlan, int], None] | None = None,
     command: list[str] | None = None,
     scheduler: str | None = None,
+    level: str | None = None,
 ) -> dict[str, Any]:
     """report.json's dict; the report, its plots and the run folders go to `report_dir`.
+
+    A site with several levels: each query runs on every level and the best is kept (the
+    report scores the choice), or on `level` alone, with the data set's queries taken on other
+    levels left out.
 
     scheduler: a Dask scheduler's address (tcp://HOST:8786): its workers run the queries, one
     thread each, instead of a local pool of `jobs` processes (docs/scale.md).
@@ -59,17 +65,24 @@ def run_evaluation(
     if plots not in PLOTS:
         raise InputError(f"plots must be one of {', '.join(PLOTS)}, not {plots!r}")
     registry = stage_registry()
-    loaded = load_site(site)
-    build = load_site_build(loaded)
-    data = load_dataset(dataset, loaded, limit)
-    if data.site_name and data.site_name != loaded.name:
+    on_levels = opened_levels(site, level)  # every level of a site with several, or one site
+    loaded, build = next(iter(on_levels.values()))
+    checked_on = {k: v[0] for k, v in on_levels.items()} if level is None else loaded
+    data = load_dataset(dataset, checked_on, limit)
+    if level is not None:
+        _skip_other_levels(data, level)
+    levels = read_levels(site) if level is None else None
+    about = levels or loaded  # what the report names: the site with its levels, or the one
+    if data.site_name and data.site_name != about.name:
         log.warning(
-            "data set %s was made for site %s, not %s", data.name, data.site_name, loaded.name
+            "data set %s was made for site %s, not %s", data.name, data.site_name, about.name
         )
+    # The stages are resolved on the first level's build: every level is built alike.
     variants, selections, skipped = resolve_variants(
         registry, build, variant_specs, paper, dict(choices or {}), dict(settings or {})
     )
-    prepare_stages(registry, loaded, build, selections, skipped, variants)
+    for level_site, level_build in on_levels.values():
+        prepare_stages(registry, level_site, level_build, selections, skipped, variants)
     if data.usable and not any(q.has_clip_truth() for q in data.usable):
         skip_clip_truth_readers(registry, selections, skipped, variants)
     if not selections:
@@ -78,7 +91,7 @@ def run_evaluation(
     variants = _resolved(variants, selections)
     folder = ensure_writable_dir(report_dir or Path.cwd() / f"eval-{data.name}")
     plan = EvalPlan(
-        site=Path(site),
+        site=Path(about.folder),
         selections=selections,
         report_dir=folder,
         plot_queries=plots == "all",
@@ -91,7 +104,7 @@ def run_evaluation(
     results = evaluate(plan, data.usable, jobs, progress, scheduler, shared)
     report = build_report(
         data,
-        loaded,
+        about,
         variants,
         results,
         skipped,
@@ -102,6 +115,21 @@ def run_evaluation(
     if plots != "none" and any(v["localized"] for v in report["variants"].values()):
         plot_error_cdf(report, folder / "error_cdf.png")
     return report
+
+
+def opened_levels(site: Path, level: str | None) -> dict[str | None, tuple[Site, SiteBuild]]:
+    """{level id: (site pack, build)} of every level an evaluation runs on: all of a site
+    with several levels, or the one named; {None: ...} for a single-level site."""
+    return {
+        None if lv is None else lv.id: (pack := load_site(folder), load_site_build(pack))
+        for lv, folder in level_folders(site, level)
+    }
+
+
+def _skip_other_levels(data, level: str) -> None:
+    for query in data.queries:
+        if query.problem is None and query.level is not None and query.level != level:
+            query.problem = f"taken on level {query.level}, and eval runs --level {level}"
 
 
 def resolve_variants(

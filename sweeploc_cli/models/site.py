@@ -36,6 +36,7 @@ OBSTACLE_KINDS = (
     "other",
 )
 MAX_LANDMARK_WALL_DISTANCE_M = 0.3
+LEVELS_NOT_A_LEVEL = "the site has several levels; choose one with --level (or open its folder)"
 # A landmark's values an import may have guessed (its `defaults`, docs/import.md).
 GUESSABLE = ("facing_deg", "width_m", "height_m", "elevation_m")
 FRONT_CLEARANCE_M = 0.5
@@ -237,6 +238,8 @@ def check_site(path: str | Path) -> tuple[Site | None, list[str]]:
         raise SiteError(json_path, [f"not valid JSON: {exc}"]) from None
     if not isinstance(raw, dict):
         raise SiteError(json_path, ["top level must be a JSON object"])
+    if "levels" in raw:  # models/levels.py reads these; a command opens one of its levels
+        raise SiteError(json_path, [LEVELS_NOT_A_LEVEL])
     parser = _SiteParser(raw, json_path.parent)
     site = parser.parse()
     return (site if not parser.problems else None), parser.problems

@@ -55,7 +55,7 @@ class Reply:
 
 # -- inside a worker process ---------------------------------------------------------------
 
-_sites: dict[str, api.Site] = {}
+_sites: dict[str, api.Site | api.MultiLevelSite] = {}
 _unusable: dict[str, str] = {}
 
 

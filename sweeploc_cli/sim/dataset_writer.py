@@ -51,9 +51,12 @@ def refuse_existing_dataset(out_dir: Path) -> None:
         )
 
 
-def simulate_query(site_folder: Path, params: SimParams, out: Path, fmt: str, export):
-    """One query of the data set rendered into `out`; its dataset.json entry. A function of
-    its arguments alone, so any worker process can run it."""
+def simulate_query(
+    site_folder: Path, params: SimParams, out: Path, fmt: str, export, level: str | None = None
+):
+    """One query of the data set rendered into `out` (on level `level` of a site with
+    several: `site_folder` is that level's); its dataset.json entry. A function of its
+    arguments alone, so any worker process can run it."""
     from sweeploc_cli.models.site import load_site
 
     site = load_site(site_folder)
@@ -70,6 +73,7 @@ def simulate_query(site_folder: Path, params: SimParams, out: Path, fmt: str, ex
         "path": name,
         **files,
         "truth": "truth.json",
+        **({} if level is None else {"level": level}),
         "position_xy_m": truth["position_xy_m"],
         "frame_count": truth["frame_count"],
         "landmarks_in_sequence": len(truth["landmark_sequence"]),
@@ -88,8 +92,11 @@ def make_dataset(
     export: ExportOptions | None = None,
     jobs: int = 1,
     scheduler: str | None = None,
+    venue_name: str | None = None,
 ) -> dict:
     """Simulate `queries` clips into out_dir/qNNN/ and list them in out_dir/dataset.json;
+    `site` is one site pack, or the (level id, site pack) pairs of a site with several levels
+    (named `venue_name`), whose queries take the levels in turn;
     `fmt` other than "simple" writes each as that phone app's recording (phone_exports.py).
     jobs > 1 renders the clips in a local pool of processes, scheduler on a Dask cluster's
     workers (core/executors.py); every clip is the same whichever renders it.
@@ -105,22 +112,32 @@ def make_dataset(
     base.validate()
     if seed < 0:
         raise InputError(f"--seed: must not be negative, got {seed}")
-    check_room_to_turn(site, sweep_clearance_m(base))  # before the output folder exists
+    levels = list(site) if isinstance(site, list | tuple) else [(None, site)]
+    for _, level_site in levels:  # before the output folder exists
+        check_room_to_turn(level_site, sweep_clearance_m(base))
     if not force:
         refuse_existing_dataset(out_dir)
     out_dir = ensure_writable_dir(Path(out_dir))
     (out_dir / "dataset.json").unlink(missing_ok=True)
     rng = np.random.default_rng(seed)
-    positions = spread_positions(site, queries, rng, sweep_clearance_m(base))
+    # Query i is on level i mod L, so every prefix of the set has the levels in turn.
+    spread = [
+        spread_positions(s, len(range(j, queries, len(levels))), rng, sweep_clearance_m(base))
+        for j, (_, s) in enumerate(levels)
+    ]
+    at = [
+        (levels[i % len(levels)], spread[i % len(levels)][i // len(levels)]) for i in range(queries)
+    ]
     jobs_to_do = [
         (
-            Path(site.folder),
+            Path(level_site.folder),
             replace(base, at=(float(xy[0]), float(xy[1])), seed=seed * 100003 + i),
             out_dir / f"q{i:03d}",
             fmt,
             export or ExportOptions(),
+            level_id,
         )
-        for i, xy in enumerate(positions)
+        for i, ((level_id, level_site), xy) in enumerate(at)
     ]
     entries: list[dict | None] = [None] * len(jobs_to_do)
     if jobs <= 1 and scheduler is None:
@@ -130,7 +147,7 @@ def make_dataset(
                 progress(1)
     else:
         pool = (
-            dask_pool(scheduler, 1, [Path(site.folder), out_dir])
+            dask_pool(scheduler, 1, [*(Path(s.folder) for _, s in levels), out_dir])
             if scheduler is not None
             else local_pool(jobs, 1)
         )
@@ -146,7 +163,8 @@ def make_dataset(
         "schema": DATASET_SCHEMA,
         "schema_version": 1,
         "name": out_dir.name,
-        "site": site.name,
+        "site": venue_name or levels[0][1].name,
+        **({"levels": [lv for lv, _ in levels]} if levels[0][0] is not None else {}),
         "seed": seed,
         "simulation": {k: v for k, v in vars(base).items() if k not in ("at", "seed")},
         "format": fmt,

@@ -1,0 +1,222 @@
+"""A site with several levels, opened for queries: every level is a `Site` of its own, and a
+query that does not say its level runs on each and keeps the level whose answer fits best
+(docs/site-pack.md#several-levels, docs/commands.md#locate).
+
+Why per level, not one model over all floors: every stage already works on one floor plan, so
+a level needs nothing new; the price is that the stages run once per level (measured in
+docs/results.md).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from sweeploc_cli.core.context import StageContext
+from sweeploc_cli.core.files import write_json_atomic
+from sweeploc_cli.core.selection import Selection
+from sweeploc_cli.core.stage import KINDS
+from sweeploc_cli.core.workspace import Workspace
+from sweeploc_cli.errors import InputError, SweepLocError
+from sweeploc_cli.models.levels import Level, Levels, read_levels
+from sweeploc_cli.site_runtime import Location, PathLike, Settings, Site, Stages, open_site
+
+log = logging.getLogger(__name__)
+
+# How much one unit of score is worth when the scores of the levels become a confidence
+# (a softmax): chosen on the tuning set named in docs/results.md.
+SCORE_TEMPERATURE = 1.0
+
+
+@dataclass(frozen=True)
+class LevelChoice:
+    """Which level a query was answered on, and how sure the choice is."""
+
+    level: Level
+    confidence: float  # 1.0 when the level was given
+    chosen_by: str  # "given" or "score"
+    scores: dict[str, float | None]  # per level id; None for a level that found nothing
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "id": self.level.id,
+            "name": self.level.name,
+            "ordinal": self.level.ordinal,
+            "confidence": round(self.confidence, 4),
+            "chosen_by": self.chosen_by,
+            "scores": {k: None if v is None else round(v, 3) for k, v in self.scores.items()},
+        }
+
+
+def level_score(location: Location) -> float | None:
+    """How well one level explains a sweep, or None when it explains nothing (no fix).
+
+    Over the landmarks the fix rests on: the log of how sure the sequence model is of each,
+    plus what finding a landmark is worth, less its squared bearing residual in units of a
+    typical bearing error. A log-likelihood up to a constant the levels share: a wrong level's
+    detector meets logos it was not trained on, so it finds fewer landmarks, is less sure of
+    them, and their bearings do not meet at one point.
+    """
+    if not location.success:
+        return None
+    score = 0.0
+    for lm in location.landmarks:
+        if not lm.get("inlier", True):
+            continue
+        p = lm.get("confidence")
+        p = 1.0 if p is None else float(p)
+        residual = float(lm.get("residual_deg") or 0.0)
+        score += math.log(max(p, 1e-6)) + FOUND_WORTH - 0.5 * (residual / SIGMA_DEG) ** 2
+    return score
+
+
+SIGMA_DEG = 3.0  # a bearing's typical error (compass noise and the ROI's centre)
+FOUND_WORTH = math.log(20.0)  # log odds that a landmark found belongs to the level searched
+
+
+def choose_level(levels: Levels, locations: Mapping[str, Location | None]) -> LevelChoice:
+    """The level with the best `level_score`, its confidence a softmax over the levels; a
+    level given None (its stages refused the query) scores nothing."""
+    scores = {
+        lv.id: None if (location := locations[lv.id]) is None else level_score(location)
+        for lv in levels.levels
+        if lv.id in locations
+    }
+    scored = {k: v for k, v in scores.items() if v is not None}
+    if not scored:  # no level localized: report the failure of the first that ran
+        first = next(lv for lv in levels.levels if locations.get(lv.id) is not None)
+        return LevelChoice(first, 0.0, "score", scores)
+    best = max(scored, key=lambda k: scored[k])
+    top = scored[best]
+    weights = {k: math.exp((v - top) / SCORE_TEMPERATURE) for k, v in scored.items()}
+    return LevelChoice(levels.level(best), 1.0 / sum(weights.values()), "score", scores)
+
+
+def with_level(locations: Mapping[str, Location | None], choice: LevelChoice) -> Location:
+    """The chosen level's Location, saying which level it is and how sure the choice is."""
+    location = locations[choice.level.id]
+    assert location is not None  # choose_level picks a level that ran
+    return dataclasses.replace(location, level=choice.as_dict())
+
+
+class MultiLevelSite:
+    """A site with several levels, each a `Site` opened (build loaded) the first time a query
+    needs it and kept; `locate` answers a query on the level it names, or on the level that
+    fits best."""
+
+    def __init__(self, levels: Levels, opener: Callable[[Path], Site] = open_site):
+        self.levels = levels
+        self._opener = opener
+        self._sites: dict[str, Site] = {}
+
+    @property
+    def name(self) -> str:
+        return self.levels.name
+
+    @property
+    def folder(self) -> Path:
+        return self.levels.folder
+
+    @property
+    def level_ids(self) -> list[str]:
+        return self.levels.ids
+
+    def __repr__(self) -> str:
+        return f"<MultiLevelSite {self.name}: levels {', '.join(self.level_ids)}, {self.folder}>"
+
+    def level(self, level_id: str) -> Site:
+        """The open Site of one level (an InputError for an unknown id or an unbuilt level)."""
+        lv = self.levels.level(level_id)
+        if lv.id not in self._sites:
+            self._sites[lv.id] = self._opener(lv.folder)
+        return self._sites[lv.id]
+
+    def load_stages(self, stages: Stages | None = None, settings: Settings | None = None) -> None:
+        for level_id in self.level_ids:
+            self.level(level_id).load_stages(stages, settings)
+
+    def locate(
+        self,
+        video: PathLike,
+        compass: PathLike | None = None,
+        *,
+        level: str | None = None,
+        work: PathLike | None = None,
+        **options: Any,
+    ) -> Location:
+        """`Site.locate` on level `level`, or on every level, keeping the best (the answer's
+        `level` says which and how sure). `work`: a run folder; each level gets WORK/levels/ID."""
+        chosen = self.levels.levels if level is None else (self.levels.level(level),)
+        sites = {lv.id: self.level(lv.id) for lv in chosen}  # an unbuilt level fails here
+        locations = each_level(
+            sites,
+            lambda level_id, site: site.locate(
+                video, compass, work=None if work is None else Path(work) / "levels" / level_id,
+                **options,
+            ),
+        )  # fmt: skip
+        if level is not None:
+            lv = chosen[0]
+            given = locations[lv.id]
+            assert given is not None  # one level alone raises its own error
+            choice = LevelChoice(lv, 1.0, "given", {lv.id: level_score(given)})
+        else:
+            choice = choose_level(self.levels, locations)
+        location = with_level(locations, choice)
+        if work is not None:
+            write_json_atomic(Workspace(Path(work)).location_json, location.as_dict())
+        return location
+
+    def run_levels(
+        self,
+        contexts: Mapping[str, StageContext],
+        selection: Selection,
+        workspace_for: Callable[[str], Workspace | None],
+        kinds: Iterable[str] = KINDS,
+    ) -> dict[str, Location | None]:
+        """Each level's Location for one query opened on every level (`contexts`, by level
+        id), with the same stages; workspace_for(level id) is its run folder or None."""
+        kinds = tuple(kinds)
+        sites = {level_id: self.level(level_id) for level_id in contexts}
+
+        def run(level_id: str, site: Site) -> Location:
+            site.check_inputs(contexts[level_id], selection, kinds)
+            return site.run(contexts[level_id], selection, workspace_for(level_id), kinds=kinds)
+
+        return each_level(sites, run)
+
+    def plot(self, location: Location, path: PathLike) -> None:
+        level = (location.level or {}).get("id")
+        if level is None:
+            raise InputError("the location does not say its level")
+        self.level(str(level)).plot(location, path)
+
+
+def each_level(
+    sites: Mapping[str, Site], run: Callable[[str, Site], Location]
+) -> dict[str, Location | None]:
+    """run(level id, site) on each level; None for a level whose stages refused the query
+    (a wrong floor's stage may find nothing it can use), unless every level did: then the
+    first level's error is raised, since it is the query's, not a floor's."""
+    found: dict[str, Location | None] = {}
+    first: SweepLocError | None = None
+    for level_id, site in sites.items():
+        try:
+            found[level_id] = run(level_id, site)
+        except SweepLocError as exc:
+            log.info("level %s: %s", level_id, exc)
+            found[level_id], first = None, first or exc
+    if first is not None and all(v is None for v in found.values()):
+        raise first
+    return found
+
+
+def open_any_site(path: PathLike) -> Site | MultiLevelSite:
+    """The `Site` of a single-level pack, or the `MultiLevelSite` of a site with levels."""
+    levels = read_levels(path)
+    return open_site(path) if levels is None else MultiLevelSite(levels)

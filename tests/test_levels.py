@@ -217,6 +217,8 @@ def test_eval_chooses_each_querys_level_and_scores_the_choice(
     rows = [q["default"] for q in report["queries"].values()]
     assert {r["level"] for r in rows if r["success"]} == {"1", "2"}
     assert all(r["level"] == r["true_level"] for r in rows if r["success"])
+    assert metrics["true_level_median_error_m"] == metrics["median_error_m"]  # chosen = given
+    assert all(r["level_runs"][r["true_level"]]["success"] for r in rows if r["success"])
     assert (tmp_path / "r" / "runs" / "q001" / "levels" / "1").is_dir()  # a run per level
 
 
@@ -283,9 +285,19 @@ def test_more_sure_landmarks_that_agree_score_higher():
     scattered = level_score(_Fix(True, [_lm(0.99, 9.0), _lm(0.95, -8.0), _lm(0.9, 7.0)]))
     fewer = level_score(_Fix(True, [_lm(0.99, 1.0), _lm(0.95, -2.0)]))
     assert good > unsure and good > scattered and good > fewer
-    outliers_ignored = level_score(_Fix(True, [_lm(0.99, 1.0), _lm(0.95, -2.0), _lm(0.9, 0.5),
-                                               _lm(0.1, 40.0, inlier=False)]))  # fmt: skip
-    assert outliers_ignored == pytest.approx(good)
+    # a sure landmark on its line: log(360 / (3 sqrt(2 pi))) at most, times p
+    assert level_score(_Fix(True, [_lm(0.99, 0.0)])) == pytest.approx(
+        math.log(0.99 * 360 / (3 * math.sqrt(2 * math.pi)) + 0.01)
+    )
+    # a sure landmark the fix leaves off its line counts against the level; an unsure one
+    # hardly at all
+    sure_outlier = _lm(0.95, 120.0, inlier=False)
+    unsure_outlier = _lm(0.05, 120.0, inlier=False)
+    base = [_lm(0.99, 1.0), _lm(0.95, -2.0), _lm(0.9, 0.5)]
+    assert level_score(_Fix(True, [*base, sure_outlier])) == pytest.approx(good + math.log(0.05))
+    assert level_score(_Fix(True, [*base, unsure_outlier])) == pytest.approx(
+        good + math.log(0.95), abs=1e-6
+    )
     assert level_score(_Fix(False, [_lm(0.99, 1.0)])) is None
 
 

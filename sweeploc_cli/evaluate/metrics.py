@@ -145,12 +145,21 @@ def _level_accuracy(ran: list[dict]) -> dict:
     if not judged:
         return {}
     localized = [r for r in judged if r["success"]]
+    own = [
+        r["level_runs"][r["true_level"]]
+        for r in judged
+        if r["true_level"] in r.get("level_runs", {})
+    ]
+    own_errors = [run["error_m"] for run in own if run["success"]]
     return {
         "level_accuracy": _round(np.mean([r["level_correct"] for r in localized]))
         if localized
         else None,
         "level_accuracy_all": _round(np.mean([r["level_correct"] for r in judged])),
         "level_confidence_mean": _mean(localized, "level_confidence"),
+        # The same queries with their level given (--level): what choosing the level costs.
+        "true_level_success_rate": _round(len(own_errors) / len(own)) if own else None,
+        "true_level_median_error_m": _round(np.median(own_errors)) if own_errors else None,
     }
 
 

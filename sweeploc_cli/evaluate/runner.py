@@ -185,11 +185,26 @@ def _evaluate_on_levels(plan: EvalPlan, site: MultiLevelSite, query: DatasetQuer
             continue
         # What the query cost: the stages on every level, not only on the level kept.
         row["stage_s"] = _summed_timings(loc for loc in locations.values() if loc is not None)
+        row["level_runs"] = _level_runs(query, locations, choice.scores)
         rows[name] = row
         if plan.plot_queries:
             _plot_query(plan, site.level(choice.level.id), query, name, location)
     write_json_atomic(plan.rows_path(query.id), {"query": query.id, "variants": rows})
     return rows
+
+
+def _level_runs(query: DatasetQuery, locations: dict, scores: dict) -> dict:
+    """Per level: localized there, its error and its score; the error on the query's own
+    level is what the query would give with --level (metrics: `true_level_*`)."""
+    runs = {}
+    for level_id, location in locations.items():
+        xy = None if location is None or not location.success else location.xy_m
+        runs[level_id] = {
+            "success": xy is not None,
+            "error_m": position_error_m(xy, query.truth.position_xy_m),
+            "score": scores.get(level_id),
+        }
+    return runs
 
 
 def _summed_timings(locations) -> dict[str, float]:

@@ -464,3 +464,52 @@ def test_a_worker_that_dies_is_replaced(sift_tiny_site, site_model, tmp_path, ti
             assert own.admitted == 0
     finally:
         own.stop()
+
+
+# -- a site with several levels ------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def two_level_site(sift_tiny_site, tmp_path_factory):
+    """The built tiny site as both levels of one site (its build copied: each level has one)."""
+    folder = tmp_path_factory.mktemp("served-levels") / "tower"
+    for level in ("1", "2"):
+        shutil.copytree(sift_tiny_site, folder / "levels" / level)
+    levels = [
+        {"id": "1", "name": "Ground", "ordinal": 0, "path": "levels/1"},
+        {"id": "2", "name": "Roof", "ordinal": 1, "path": "levels/2"},
+    ]
+    manifest = {"schema": "sweeploc.site", "schema_version": 2, "name": "tower", "levels": levels}
+    (folder / "site.json").write_text(json.dumps(manifest))
+    return folder
+
+
+def test_a_site_with_levels_lists_them_draws_each_and_answers_with_the_level(
+    two_level_site, tmp_path, tiny_clip
+):
+    from sweeploc_cli.cli.serve import _load_sites
+
+    config = ServeConfig(sites=_load_sites([two_level_site]), upload_dir=tmp_path)
+    pool = WorkerPool({"tower": two_level_site}, workers=1, queue=1, threads=1)
+    pool.start()
+    try:
+        with TestClient(create_app(config, pool), raise_server_exceptions=False) as client:
+            entry = client.get("/v1/sites").json()["sites"][0]
+            assert entry["built"] and [lv["id"] for lv in entry["levels"]] == ["1", "2"]
+            assert entry["levels"][1]["name"] == "Roof"
+            detail = client.get("/v1/sites/tower", params={"level": "2"}).json()
+            assert detail["level"] == "2" and detail["plan"]["svg"].endswith("plan.svg?level=2")
+            assert client.get("/v1/sites/tower").json()["level"] == "1"  # the lowest
+            svg = client.get(detail["plan"]["svg"])
+            assert svg.status_code == 200 and svg.text.startswith("<svg")
+            assert_error(client.get("/v1/sites/tower/plan.svg?level=9"), 404, "unknown_level")
+            url = "/v1/sites/tower/locate"
+            chosen = client.post(url, files=sweep_files(tiny_clip)).json()
+            assert chosen["success"] and chosen["level"]["chosen_by"] == "score"
+            assert set(chosen["level"]["scores"]) == {"1", "2"}
+            given = client.post(url, files=sweep_files(tiny_clip), data={"level": "2"}).json()
+            assert given["level"] == {**given["level"], "id": "2", "chosen_by": "given"}
+            wrong = client.post(url, files=sweep_files(tiny_clip), data={"level": "9"})
+            assert_error(wrong, 404, "unknown_level", "its levels are 1, 2")
+    finally:
+        pool.stop()

@@ -179,10 +179,19 @@ def _writable(folder: Path | None) -> Path | None:
 
 
 def _load_sites(paths) -> dict:
-    """Each site pack by its URL name (the folder's name), checked."""
+    """Each site by its URL name (the folder's name), checked: its pack, or its levels'."""
+    from sweeploc_cli.models.levels import read_levels
+    from sweeploc_cli.serve.app import ServedSite
+
     sites = {}
     for path in paths:
-        site = load_site_or_fail(path)
+        levels = read_levels(path)
+        if levels is None:
+            site = ServedSite.single(load_site_or_fail(path))
+        else:
+            plans = {lv.id: load_site_or_fail(lv.folder) for lv in levels.levels}
+            names = {lv.id: lv.name for lv in levels.levels}
+            site = ServedSite(levels.name, levels.folder, plans, names)
         name = Path(path).resolve().name
         if not SITE_NAME.match(name):
             raise InputError(

@@ -94,7 +94,7 @@ def level_folder(path: str | Path, level: str | None) -> Path:
     if levels is None:
         if level is not None:
             raise InputError(f"site {path} has one level; --level {level} does not apply")
-        return site_json_path(path).parent
+        return Path(path)  # as given: the site parser names a missing one
     if level is None:
         raise InputError(
             f"site {levels.name} has levels {', '.join(levels.ids)}; choose one with --level"

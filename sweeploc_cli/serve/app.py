@@ -59,10 +59,42 @@ SECURITY_HEADERS = {
 
 
 @dataclass
+class ServedSite:
+    """A served site's floor plans: one site pack, or a site's levels (workers load builds)."""
+
+    title: str
+    folder: Path
+    plans: dict[str, Site]  # level id -> its pack, lowest first; {"": pack} for one level
+    level_names: dict[str, str] = field(default_factory=dict)
+
+    @classmethod
+    def single(cls, pack: Site) -> ServedSite:
+        return cls(pack.name, Path(pack.folder), {"": pack})
+
+    @property
+    def has_levels(self) -> bool:
+        return "" not in self.plans
+
+    def plan(self, level: str | None) -> Site:
+        """The plan of `level` (None: the lowest level), or a 404 naming the levels."""
+        if level is None or (level == "" and not self.has_levels):
+            return next(iter(self.plans.values()))
+        if not self.has_levels:
+            raise ApiError(404, "unknown_level", f"site {self.title} has one level")
+        if level not in self.plans:
+            raise ApiError(
+                404, "unknown_level",
+                f"site {self.title} has no level {level[:20]!r}; its levels are "
+                f"{', '.join(self.plans)}",
+            )  # fmt: skip
+        return self.plans[level]
+
+
+@dataclass
 class ServeConfig:
     """What `sweeploc serve` was told (docs/serve.md has every default)."""
 
-    sites: dict[str, Any]  # name -> models.site.Site (the pack; workers load the build)
+    sites: dict[str, Any]  # name -> ServedSite (or a models.site.Site, taken as one level)
     workers: int = 2
     queue: int = 2
     threads: int = 1
@@ -73,6 +105,12 @@ class ServeConfig:
     cors: list[str] = field(default_factory=list)
     upload_dir: Path | None = None  # where the private upload folders go (default: TMPDIR)
     keep_uploads: Path | None = None  # a copy of every query's files and answer goes here
+
+    def __post_init__(self) -> None:
+        self.sites = {
+            name: site if isinstance(site, ServedSite) else ServedSite.single(site)
+            for name, site in self.sites.items()
+        }
 
 
 def worker_pool(config: ServeConfig) -> WorkerPool:
@@ -126,7 +164,7 @@ def create_app(config: ServeConfig, pool: WorkerPool | None = None) -> FastAPI:
 
 
 def _add_routes(app: FastAPI, config: ServeConfig, pool: WorkerPool) -> None:
-    def site_or_404(name: str) -> Site:
+    def site_or_404(name: str) -> ServedSite:
         site = config.sites.get(name)  # only a loaded site's name: no path from the URL
         if site is None:
             raise ApiError(404, "unknown_site", f"no site named {name[:60]!r} is served here")
@@ -150,13 +188,21 @@ def _add_routes(app: FastAPI, config: ServeConfig, pool: WorkerPool) -> None:
     def sites() -> dict:
         return {"sites": [_site_entry(name, site, pool) for name, site in config.sites.items()]}
 
-    @app.get(f"/{API_VERSION}/sites/{{site}}", summary="One site: landmarks and plan frame")
-    def site_detail(site: str) -> dict:
-        model = site_or_404(site)
+    @app.get(
+        f"/{API_VERSION}/sites/{{site}}", summary="One site (one level): landmarks, plan frame"
+    )
+    def site_detail(site: str, level: str | None = None) -> dict:
+        served = site_or_404(site)
+        model = served.plan(level)
         x0, y0, x1, y1 = view_box(model)
+        query = "" if not served.has_levels else f"?level={_level_of(served, model)}"
         return {
-            **_site_entry(site, model, pool),
-            "plan": {"svg": f"/{API_VERSION}/sites/{site}/plan.svg", "bounds_m": [x0, y0, x1, y1]},
+            **_site_entry(site, served, pool),
+            **({"level": _level_of(served, model)} if served.has_levels else {}),
+            "plan": {
+                "svg": f"/{API_VERSION}/sites/{site}/plan.svg{query}",
+                "bounds_m": [x0, y0, x1, y1],
+            },
             "landmarks": [
                 {"id": lm.id, "name": lm.name, "xy_m": list(lm.xy_m), "facing_deg": lm.facing_deg}
                 for lm in model.landmarks
@@ -168,8 +214,8 @@ def _add_routes(app: FastAPI, config: ServeConfig, pool: WorkerPool) -> None:
         summary="The floor plan with its landmarks (SVG, site metres, y flipped)",
         response_class=Response,
     )
-    def plan(site: str) -> Response:
-        svg = plan_svg(site_or_404(site))
+    def plan(site: str, level: str | None = None) -> Response:
+        svg = plan_svg(site_or_404(site).plan(level))
         return Response(svg, media_type="image/svg+xml", headers={"Cache-Control": "max-age=300"})
 
     @app.post(
@@ -184,7 +230,7 @@ def _add_routes(app: FastAPI, config: ServeConfig, pool: WorkerPool) -> None:
         ),
     )
     async def locate(site: str, request: Request) -> JSONResponse:
-        site_or_404(site)
+        served = site_or_404(site)
         if site in pool.unusable:
             raise ApiError(503, "site_not_built", f"site {site} is not built on this server")
         try:
@@ -204,6 +250,8 @@ def _add_routes(app: FastAPI, config: ServeConfig, pool: WorkerPool) -> None:
                     config.upload_timeout_s,
                 )
                 job, notes = _job(site, upload, config)
+                if job.level is not None:
+                    served.plan(job.level)  # an unknown level is a 404 before any work
                 admitted = False  # from here the pool releases the slot when its worker is done
                 received = time.perf_counter()
                 reply = await pool.locate(job, config.timeout_s)
@@ -223,16 +271,26 @@ def _add_routes(app: FastAPI, config: ServeConfig, pool: WorkerPool) -> None:
         return response
 
 
-def _site_entry(name: str, site: Site, pool: WorkerPool) -> dict:
+def _site_entry(name: str, site: ServedSite, pool: WorkerPool) -> dict:
     why = pool.unusable.get(name)
+    lowest = site.plan(None)
+    levels = [
+        {"id": lv, "name": site.level_names.get(lv, lv), "landmarks": len(pack.landmarks)}
+        for lv, pack in site.plans.items()
+    ]
     return {
         "name": name,
-        "title": site.name,
-        "landmarks": len(site.landmarks),
-        "floor_area_m2": round(site.boundary.area, 1),
+        "title": site.title,
+        "landmarks": sum(len(pack.landmarks) for pack in site.plans.values()),
+        "floor_area_m2": round(lowest.boundary.area, 1),
+        **({"levels": levels} if site.has_levels else {}),
         "built": why is None,
         **({"why_not": scrub(why, {})} if why else {}),
     }
+
+
+def _level_of(site: ServedSite, pack: Site) -> str:
+    return next(lv for lv, plan in site.plans.items() if plan is pack)
 
 
 def _job(site: str, upload: Upload, config: ServeConfig) -> tuple[LocateJob, dict]:
@@ -259,6 +317,7 @@ def _job(site: str, upload: Upload, config: ServeConfig) -> tuple[LocateJob, dic
             compass_offset_s=_number(fields, "compass_offset_s", 0.0, -30, 30) or 0.0,
             prior=_prior(fields.get("prior")),
             hfov_deg=_number(fields, "hfov_deg", None, 5, 170),
+            level=(fields.get("level") or "").strip() or None,
         ),
         notes,
     )

@@ -29,7 +29,7 @@ if TYPE_CHECKING:
 VIDEO_SUFFIXES = {".mp4", ".m4v", ".mov", ".webm", ".mkv", ".avi", ".3gp"}
 COMPASS_SUFFIXES = {".csv", ".txt", ".json"}
 FILE_FIELDS = {"video", "compass"}
-TEXT_FIELDS = {"compass_offset_s", "prior", "hfov_deg"}
+TEXT_FIELDS = {"compass_offset_s", "prior", "hfov_deg", "level"}
 MAX_TEXT_FIELD_BYTES = 1024
 MAX_FIELD_BYTES = 4 * 2**20  # a compass log sent as a text field (curl -F compass=<log.csv)
 MAX_FIELDS = 16

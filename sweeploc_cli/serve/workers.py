@@ -41,6 +41,7 @@ class LocateJob:
     compass_offset_s: float = 0.0
     prior: tuple[float, float, float] | None = None
     hfov_deg: float | None = None
+    level: str | None = None  # a site with several levels: the sweep's (None: the best)
 
 
 @dataclass
@@ -99,13 +100,14 @@ def _locate(job: LocateJob) -> Reply:
                 message=f"the clip is {duration:.1f} s long; this server takes up to "
                 f"{job.max_clip_s:g} s (a sweep takes 6-8 s)",
             )
-        where = site.locate(
-            job.video,
-            job.compass,
-            compass_offset_s=job.compass_offset_s,
-            prior=job.prior,
-            hfov_deg=job.hfov_deg,
-        )
+        options: dict[str, Any] = {
+            "compass_offset_s": job.compass_offset_s,
+            "prior": job.prior,
+            "hfov_deg": job.hfov_deg,
+        }
+        if isinstance(site, api.MultiLevelSite):
+            options["level"] = job.level  # None: each level is tried, the best kept
+        where = site.locate(job.video, job.compass, **options)
     except InputError as exc:
         return Reply(422, code="bad_input", message=str(exc))
     except Exception:  # a bug, not the visitor's fault: logged here, never sent

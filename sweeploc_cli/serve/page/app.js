@@ -148,7 +148,11 @@ async function upload(clip) {
   } finally {
     ui.progress.hidden = true;
   }
-  showAnswer(answer);
+  try {
+    await showAnswer(answer);
+  } catch (error) { // the floor's plan did not load: the answer is still the answer
+    showProblem({ what: "The floor plan could not be loaded.", tryThis: "Try again.", detail: String(error) });
+  }
 }
 
 // fetch() reports no upload progress; XMLHttpRequest does.
@@ -172,15 +176,18 @@ function send(url, form) {
   });
 }
 
-function showAnswer(answer) {
+async function showAnswer(answer) {
   ui.camera.hidden = true;
   ui.plan.hidden = false;
+  const level = answer.success ? answer.level : undefined; // a site with several floors
+  if (level && level.id !== state.plan.level) state.plan = await loadPlan(ui.plan, state.site, level.id);
   clearAnswer(state.plan);
   drawAnswer(state.plan, answer);
   if (answer.success) {
     const [x, y] = answer.xy_m;
     const within = answer.uncertainty_m ? ` within about ${answer.uncertainty_m.toFixed(1)} m` : "";
-    say(`You are here: the red dot (${x.toFixed(1)} m, ${y.toFixed(1)} m)${within}.`, "ok");
+    const floor = level ? ` on ${level.name}` : "";
+    say(`You are here${floor}: the red dot (${x.toFixed(1)} m, ${y.toFixed(1)} m)${within}.`, "ok");
   } else {
     showProblem(explainFailure(answer.reason));
   }

@@ -5,11 +5,11 @@ const SVG = "http://www.w3.org/2000/svg";
 const DEG = Math.PI / 180;
 const ELLIPSE_SIGMAS = 1.52; // sqrt of chi-square(2 dof) at 68%: the ellipse holds 68%
 
-export async function loadPlan(container, site) {
-  const [detail, svgText] = await Promise.all([
-    fetch(`/v1/sites/${encodeURIComponent(site)}`).then(jsonOrThrow),
-    fetch(`/v1/sites/${encodeURIComponent(site)}/plan.svg`).then((r) => r.text()),
-  ]);
+// `level`: which floor of a site with several (undefined: the lowest).
+export async function loadPlan(container, site, level) {
+  const query = level === undefined ? "" : `?level=${encodeURIComponent(level)}`;
+  const detail = await fetch(`/v1/sites/${encodeURIComponent(site)}${query}`).then(jsonOrThrow);
+  const svgText = await fetch(detail.plan.svg).then((r) => r.text());
   const doc = new DOMParser().parseFromString(svgText, "image/svg+xml");
   const svg = document.importNode(doc.documentElement, true);
   container.replaceChildren(svg);
@@ -17,7 +17,7 @@ export async function loadPlan(container, site) {
   svg.append(overlay);
   const landmarks = new Map(detail.landmarks.map((lm) => [lm.id, lm]));
   const [x0, y0, x1, y1] = detail.plan.bounds_m;
-  return { svg, overlay, landmarks, size: Math.max(x1 - x0, y1 - y0), detail };
+  return { svg, overlay, landmarks, size: Math.max(x1 - x0, y1 - y0), detail, level: detail.level };
 }
 
 // Draw one locate answer (the JSON of `sweeploc locate --json`) on a loaded plan.

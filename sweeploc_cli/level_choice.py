@@ -37,6 +37,7 @@ class LevelChoice:
     confidence: float  # 1.0 when the level was given
     chosen_by: str  # "given" or "score"
     scores: dict[str, float | None]  # per level id; None for a level that found nothing
+    refused: str | None = None  # why the best level is not believed (chance fits as well)
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -46,6 +47,7 @@ class LevelChoice:
             "confidence": round(self.confidence, 4),
             "chosen_by": self.chosen_by,
             "scores": {k: None if v is None else round(v, 3) for k, v in self.scores.items()},
+            "chance_score": CHANCE_SCORE,
         }
 
 
@@ -83,9 +85,19 @@ SIGMA_DEG = 3.0  # a bearing's typical error: the simulated compass noise, the R
 MAX_LABEL_CONFIDENCE = 0.99
 
 
+# What a fix on the wrong floor scores: the locator picks the position and bias that fit a
+# few of its bearings best, so chance alone reaches a few units. On the tuning sets (40 + 20
+# mall sweeps, seeds 161 and 163) 39 of 42 fixes on the wrong floor scored below 8, and 46 of
+# 54 on the right floor above it (most of the 8 below were off by 2-30 m). "Chance" is one more
+# hypothesis in the choice, scoring this: a level must beat it to be believed.
+CHANCE_SCORE = 8.0
+
+
 def choose_level(levels: Levels, locations: Mapping[str, Location | None]) -> LevelChoice:
-    """The level with the best `level_score`, its confidence a softmax over the levels; a
-    level given None (its stages refused the query) scores nothing."""
+    """The level with the best `level_score`; its confidence is its share of the posterior
+    over the levels and chance (equal priors; the scores are log-likelihood ratios). A level
+    given None (its stages refused the query) scores nothing. `refused` is set when no level
+    beats chance."""
     scores = {
         lv.id: None if (location := locations[lv.id]) is None else level_score(location)
         for lv in levels.levels
@@ -96,16 +108,28 @@ def choose_level(levels: Levels, locations: Mapping[str, Location | None]) -> Le
         first = next(lv for lv in levels.levels if locations.get(lv.id) is not None)
         return LevelChoice(first, 0.0, "score", scores)
     best = max(scored, key=lambda k: scored[k])
-    top = scored[best]
-    # The scores are log-likelihoods: the levels' posterior, equal priors, is their softmax.
-    weights = {k: math.exp(v - top) for k, v in scored.items()}
-    return LevelChoice(levels.level(best), 1.0 / sum(weights.values()), "score", scores)
+    top = max(scored[best], CHANCE_SCORE)
+    weights = [math.exp(v - top) for v in (*scored.values(), CHANCE_SCORE)]
+    confidence = math.exp(scored[best] - top) / sum(weights)
+    refused = None
+    if scored[best] < CHANCE_SCORE:
+        refused = (
+            f"no level's landmarks explain the sweep: the best fix, on level {best}, scores "
+            f"{scored[best]:.1f}, below the {CHANCE_SCORE:g} a fix on the wrong floor reaches"
+        )
+    return LevelChoice(levels.level(best), confidence, "score", scores, refused)
 
 
 def with_level(locations: Mapping[str, Location | None], choice: LevelChoice) -> Location:
-    """The chosen level's Location, saying which level it is and how sure the choice is."""
+    """The chosen level's Location, saying which level it is and how sure the choice is; not
+    localized when the choice was refused (chance explains the fix as well)."""
     location = locations[choice.level.id]
     assert location is not None  # choose_level picks a level that ran
+    if choice.refused is not None and location.success:
+        location = dataclasses.replace(
+            location, success=False, reason=choice.refused, xy_m=None, uncertainty_m=None,
+            covariance_m2=None, crb_m=None, intersections=[],
+        )  # fmt: skip
     return dataclasses.replace(location, level=choice.as_dict())
 
 

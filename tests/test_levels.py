@@ -301,15 +301,39 @@ def test_more_sure_landmarks_that_agree_score_higher():
     assert level_score(_Fix(False, [_lm(0.99, 1.0)])) is None
 
 
-def test_the_confidence_is_a_softmax_of_the_scores(tmp_path):
+def test_the_confidence_is_a_softmax_over_the_levels_and_chance(tmp_path):
+    from sweeploc_cli.level_choice import CHANCE_SCORE
+
     levels = read_levels(write_two_levels(tmp_path / "s"))
-    strong = _Fix(True, [_lm(0.99, 1.0), _lm(0.95, -2.0), _lm(0.9, 0.5)])
+    strong = _Fix(True, [_lm(0.99, 1.0), _lm(0.95, -2.0), _lm(0.9, 0.5), _lm(0.97, 0.2)])
     weak = _Fix(True, [_lm(0.5, 4.0), _lm(0.4, -5.0)])
-    choice = choose_level(levels, {"1": weak, "2": strong})
-    assert isinstance(choice, LevelChoice) and choice.level.id == "2"
     s1, s2 = level_score(weak), level_score(strong)
-    assert choice.confidence == pytest.approx(1 / (1 + math.exp(s1 - s2)))
-    alone = choose_level(levels, {"1": None, "2": weak})
-    assert alone.level.id == "2" and alone.confidence == 1.0 and alone.scores["1"] is None
+    assert s1 < CHANCE_SCORE < s2
+    choice = choose_level(levels, {"1": weak, "2": strong})
+    assert isinstance(choice, LevelChoice) and choice.level.id == "2" and choice.refused is None
+    expected = math.exp(s2) / (math.exp(s1) + math.exp(s2) + math.exp(CHANCE_SCORE))
+    assert choice.confidence == pytest.approx(expected)
+    alone = choose_level(levels, {"1": None, "2": strong})
+    assert alone.level.id == "2" and alone.scores["1"] is None
+    assert alone.confidence == pytest.approx(1 / (1 + math.exp(CHANCE_SCORE - s2)))
     lost = choose_level(levels, {"1": _Fix(False, []), "2": None})
     assert lost.level.id == "1" and lost.confidence == 0.0
+
+
+def test_a_fix_that_chance_explains_as_well_is_not_believed(tmp_path):
+    from sweeploc_cli.level_choice import with_level
+    from sweeploc_cli.site_runtime import Location
+
+    levels = read_levels(write_two_levels(tmp_path / "s"))
+    weak = Location(
+        success=True, reason=None, xy_m=[1.0, 2.0], uncertainty_m=0.5, covariance_m2=None,
+        crb_m=0.4, compass_bias_deg=1.0, compass_errors_deg=None,
+        landmarks=[_lm(0.6, 2.0), _lm(0.5, -3.0)], intersections=[], method="robust",
+        timings_s={}, stages={},
+    )  # fmt: skip
+    choice = choose_level(levels, {"1": None, "2": weak})
+    assert choice.level.id == "2" and choice.confidence < 0.5
+    assert "no level's landmarks explain the sweep" in choice.refused
+    answer = with_level({"1": None, "2": weak}, choice)
+    assert not answer.success and answer.xy_m is None and answer.reason == choice.refused
+    assert answer.level["id"] == "2" and answer.level["chance_score"] == 8.0

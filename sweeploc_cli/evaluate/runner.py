@@ -203,6 +203,7 @@ def _level_runs(query: DatasetQuery, locations: dict, scores: dict) -> dict:
             "success": xy is not None,
             "error_m": position_error_m(xy, query.truth.position_xy_m),
             "score": scores.get(level_id),
+            "seconds": None if location is None else location.timings_s.get("total"),
         }
     return runs
 
@@ -255,22 +256,21 @@ def _run_variant(
 def query_row(query: DatasetQuery, variant: str, result: Location, scale: float = 1.0) -> dict:
     """The per-query metrics of one variant's run (what metrics.summarise adds up)."""
     truth = query.truth
-    location = result.artifacts["locate"].data
     observations = result.artifacts["identify"].data.get("observations", [])
     found = [o["landmark"] for o in result.artifacts["filter"].data.get("observations", [])]
     precision, recall = keyframe_precision_recall(observations, truth.frames, scale)
-    success = bool(location.get("success"))
-    used = [lm for lm in location.get("landmarks", []) if lm.get("inlier", True)]
+    success = bool(result.success)  # the Location's: a level choice may refuse a fix
+    used = [lm for lm in result.landmarks if lm.get("inlier", True)]
     return {
         "query": query.id,
         "variant": variant,
         "error": None,
         "success": success,
-        "reason": location.get("reason"),
-        "xy_m": location.get("xy_m"),
+        "reason": result.reason,
+        "xy_m": result.xy_m,
         "truth_xy_m": list(truth.position_xy_m),
-        "error_m": position_error_m(location.get("xy_m"), truth.position_xy_m) if success else None,
-        "crb_m": location.get("crb_m"),
+        "error_m": position_error_m(result.xy_m, truth.position_xy_m) if success else None,
+        "crb_m": result.crb_m,
         "identification": identification_accuracy(truth.landmark_sequence, found),
         "keyframe_precision": precision,
         "keyframe_recall": recall,

@@ -15,7 +15,13 @@ from sweeploc_cli.core.hookspecs import hookimpl
 from sweeploc_cli.core.settings import Setting
 from sweeploc_cli.core.stage import Artifact, Stage
 from sweeploc_cli.errors import InputError
-from sweeploc_cli.models.hmm import forward_backward, initial_distribution, log_emission, viterbi
+from sweeploc_cli.models.hmm import (
+    RepeatSteps,
+    forward_backward,
+    initial_distribution,
+    log_emission,
+    viterbi,
+)
 from sweeploc_cli.stagekit.filter_input import landmark_sequence, read_identify, resolve_direction
 
 log = logging.getLogger(__name__)
@@ -78,14 +84,12 @@ class HmmFilter(Stage):
             allowed = build.visible_near(ctx.prior.x, ctx.prior.y, ctx.prior.radius_m)
         with np.errstate(divide="ignore"):
             log_pi = np.log(initial_distribution(k, allowed))
-            log_a = np.log(
-                _step_transitions(
-                    build.transitions(direction, conf["smoothing"]),
-                    np.array([float(obs["bearing_deg"]) for obs in observations]),
-                    conf["repeat_probability"],
-                    conf["repeat_max_gap_deg"],
-                )
-            )
+        log_a = _step_transitions(
+            build.transitions(direction, conf["smoothing"]),
+            np.array([float(obs["bearing_deg"]) for obs in observations]),
+            conf["repeat_probability"],
+            conf["repeat_max_gap_deg"],
+        )
         log_b = log_emission(eta, floor=conf["eta_floor"])
         path, log_prob = viterbi(log_pi, log_a, log_b)
         posterior = forward_backward(log_pi, log_a, log_b)
@@ -115,11 +119,10 @@ class HmmFilter(Stage):
         return conf
 
 
-def _step_transitions(a, bearings_deg, repeat_probability, repeat_max_gap_deg) -> np.ndarray:
-    """(N-1, K, K): A per step, mixed with the identity where a repeat is plausible."""
+def _step_transitions(a, bearings_deg, repeat_probability, repeat_max_gap_deg) -> RepeatSteps:
+    """A per step, mixed with the identity where a repeat is plausible."""
     gaps = np.abs(np.mod(np.diff(bearings_deg) + 180.0, 360.0) - 180.0)
-    repeat = np.where(gaps <= repeat_max_gap_deg, repeat_probability, 0.0)[:, None, None]
-    return (1.0 - repeat) * a[None, :, :] + repeat * np.eye(len(a))[None, :, :]
+    return RepeatSteps(a, np.where(gaps <= repeat_max_gap_deg, repeat_probability, 0.0))
 
 
 def _in_build_order(eta, identify_ids, build_ids) -> np.ndarray:

@@ -337,3 +337,42 @@ def test_stages_register_through_the_hook():
     filter_hmm.sweeploc_register_stages(registered.append)
     filter_argmax.sweeploc_register_stages(registered.append)
     assert [(s.kind, s.name) for s in registered] == [("filter", "hmm"), ("filter", "argmax")]
+
+
+@pytest.mark.parametrize(
+    "seed, k, n", [(s, k, n) for s in range(6) for k in (3, 5) for n in (1, 2, 5)]
+)
+def test_repeat_steps_decode_as_the_matrices_they_stand_for(seed, k, n):
+    """RepeatSteps (filter=hmm's transitions, never built as N-1 matrices) gives the same
+    path, score and posterior as the explicit (1 - r) A + r I per step, zeros included."""
+    rng = np.random.default_rng(seed)
+    log_pi, _, log_b = random_model(rng, k, n)
+    a = rng.random((k, k))
+    a[rng.random((k, k)) < 0.3] = 0.0
+    a[np.arange(k), rng.integers(k, size=k)] += 0.1  # every row can go somewhere
+    a /= a.sum(axis=1, keepdims=True)
+    repeat = rng.choice([0.0, 0.5, 0.9, 1.0], size=max(n - 1, 0))
+    explicit = (1 - repeat)[:, None, None] * a + repeat[:, None, None] * np.eye(k)
+    with np.errstate(divide="ignore"):
+        log_explicit = np.log(explicit)
+    steps = hmm.RepeatSteps(a, repeat)
+    try:
+        expected = hmm.forward_backward(log_pi, log_explicit, log_b)
+    except ValueError:  # every path impossible: both must say so
+        with pytest.raises(ValueError):
+            hmm.forward_backward(log_pi, steps, log_b)
+        return
+    path, score = hmm.viterbi(log_pi, steps, log_b)
+    want_path, want_score = hmm.viterbi(log_pi, log_explicit, log_b)
+    assert score == pytest.approx(want_score)
+    assert path_score(log_pi, log_explicit, log_b, path) == pytest.approx(want_score)
+    np.testing.assert_allclose(hmm.forward_backward(log_pi, steps, log_b), expected, atol=1e-12)
+
+
+def test_repeat_steps_are_checked():
+    with pytest.raises(ValueError, match="square"):
+        hmm.RepeatSteps(np.ones((2, 3)), np.zeros(1))
+    with pytest.raises(ValueError, match="repeat must be"):
+        hmm.RepeatSteps(np.eye(2), np.array([1.5]))
+    with pytest.raises(ValueError, match="log_A must have shape"):
+        hmm.viterbi(np.log([0.5, 0.5]), hmm.RepeatSteps(np.eye(2), np.zeros(3)), np.zeros((2, 2)))

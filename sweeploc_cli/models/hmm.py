@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -194,21 +195,74 @@ def sweep_direction(headings_deg, default: str = "cw") -> str:
 # -- online: decoding --------------------------------------------------------------------------
 
 
+@dataclass(frozen=True)
+class RepeatSteps:
+    """Transitions that mix one (K, K) matrix with staying put, per step: into observation t
+    the matrix is (1 - repeat[t-1]) * A + repeat[t-1] * I. The decoders use it as it is, so
+    N-1 matrices of K x K are never built (at the airport's 496 landmarks that was 6 million
+    logarithms a query, most of filter=hmm's time)."""
+
+    A: np.ndarray  # (K, K) probabilities, A[i, j] = P(next j | i)
+    repeat: np.ndarray  # (N-1,) in [0, 1]
+
+    def __post_init__(self) -> None:
+        a, repeat = np.asarray(self.A, float), np.asarray(self.repeat, float)
+        if a.ndim != 2 or a.shape[0] != a.shape[1]:
+            raise ValueError(f"A must be a square (K, K) matrix, got {a.shape}")
+        if not np.all(np.isfinite(a)) or np.any(a < 0):
+            raise ValueError("A must hold finite, non-negative probabilities")
+        if repeat.ndim != 1 or not np.all((repeat >= 0) & (repeat <= 1)):
+            raise ValueError("repeat must be a 1-D array of probabilities")
+        object.__setattr__(self, "A", a)
+        object.__setattr__(self, "repeat", repeat)
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        return (len(self.repeat), *self.A.shape)
+
+    def log_step(self, log_base: np.ndarray, score: np.ndarray, t: int) -> np.ndarray:
+        """score[:, None] + log of the matrix into observation t, [from, to]; `log_base` is
+        log(A), computed once."""
+        r = self.repeat[t - 1]
+        with np.errstate(divide="ignore"):
+            candidates = score[:, None] + (log_base + np.log1p(-r) if r else log_base)
+            diagonal = np.arange(len(score))
+            candidates[diagonal, diagonal] = score + np.log((1 - r) * np.diag(self.A) + r)
+        return candidates
+
+    def forward(self, alpha: np.ndarray, t: int) -> np.ndarray:
+        """alpha @ (the matrix into observation t)."""
+        r = self.repeat[t - 1]
+        return (1 - r) * (alpha @ self.A) + r * alpha
+
+    def backward(self, beta: np.ndarray, t: int) -> np.ndarray:
+        """(the matrix into observation t) @ beta."""
+        r = self.repeat[t - 1]
+        return (1 - r) * (self.A @ beta) + r * beta
+
+
 def viterbi(log_pi, log_A, log_B) -> tuple[np.ndarray, float]:
     """Most likely landmark path (eq. 8) and its log score; vectorised over states.
 
     log_pi (K,), log_A (K, K) or per step (N-1, K, K) with log_A[i, j] = log P(next j | i),
-    log_B (N, K). Entries may be -inf. Ties go to the lowest landmark index. When every path
-    is impossible the score is -inf. N = 0 gives an empty path with score 0.
+    or a `RepeatSteps` (probabilities, not logs); log_B (N, K). Entries may be -inf. Ties go to
+    the lowest landmark index. When every path is impossible the score is -inf. N = 0 gives an
+    empty path with score 0.
     """
     log_pi, log_A, log_B = _check_model(log_pi, log_A, log_B)
     n, k = log_B.shape
     if n == 0:
         return np.zeros(0, np.int64), 0.0
+    if isinstance(log_A, RepeatSteps):
+        with np.errstate(divide="ignore"):
+            log_base = np.log(log_A.A)
     back = np.zeros((n, k), np.int64)
     score = log_pi + log_B[0]
     for t in range(1, n):
-        candidates = score[:, None] + _step(log_A, t)  # [from, to]
+        if isinstance(log_A, RepeatSteps):
+            candidates = log_A.log_step(log_base, score, t)
+        else:
+            candidates = score[:, None] + _step(log_A, t)  # [from, to]
         back[t] = np.argmax(candidates, axis=0)
         score = candidates[back[t], np.arange(k)] + log_B[t]
     path = np.zeros(n, np.int64)
@@ -233,19 +287,19 @@ def forward_backward(log_pi, log_A, log_B) -> np.ndarray:
     top = np.max(log_B, axis=1, keepdims=True)
     with np.errstate(invalid="ignore"):
         emission = np.exp(log_B - np.where(np.isfinite(top), top, 0.0))
-    transition = np.exp(log_A)
+    steps = log_A if isinstance(log_A, RepeatSteps) else _MatrixSteps(np.exp(log_A))
     alpha = np.empty((n, k))
     alpha[0] = np.exp(log_pi) * emission[0]
     for t in range(n):
         if t:
-            alpha[t] = (alpha[t - 1] @ _step(transition, t)) * emission[t]
+            alpha[t] = steps.forward(alpha[t - 1], t) * emission[t]
         total = alpha[t].sum()
         if not total > 0:
             raise ValueError("every landmark path has zero probability under this model")
         alpha[t] /= total
     beta = np.ones((n, k))
     for t in range(n - 2, -1, -1):
-        beta[t] = _step(transition, t + 1) @ (emission[t + 1] * beta[t + 1])
+        beta[t] = steps.backward(emission[t + 1] * beta[t + 1], t + 1)
         beta[t] /= beta[t].sum()
     posterior = alpha * beta
     return posterior / posterior.sum(axis=1, keepdims=True)
@@ -256,21 +310,44 @@ def _step(log_A: np.ndarray, t: int) -> np.ndarray:
     return log_A if log_A.ndim == 2 else log_A[t - 1]
 
 
+@dataclass(frozen=True)
+class _MatrixSteps:
+    """A (K, K) or per-step (N-1, K, K) probability matrix, as RepeatSteps is used."""
+
+    matrix: np.ndarray
+
+    def forward(self, alpha: np.ndarray, t: int) -> np.ndarray:
+        return alpha @ _step(self.matrix, t)
+
+    def backward(self, beta: np.ndarray, t: int) -> np.ndarray:
+        return _step(self.matrix, t) @ beta
+
+
 def _check_model(log_pi, log_A, log_B):
     log_pi = np.asarray(log_pi, float)
-    log_A = np.asarray(log_A, float)
     log_B = np.asarray(log_B, float)
+    if isinstance(log_A, RepeatSteps):
+        _check_shapes(log_pi, log_B, log_A.shape)
+        for name, arr in (("log_pi", log_pi), ("log_B", log_B)):
+            if np.any(np.isnan(arr)) or np.any(arr == np.inf):
+                raise ValueError(f"{name} must not contain NaN or +inf (log probabilities)")
+        return log_pi, log_A, log_B
+    log_A = np.asarray(log_A, float)
+    _check_shapes(log_pi, log_B, log_A.shape)
+    for name, arr in (("log_pi", log_pi), ("log_A", log_A), ("log_B", log_B)):
+        if np.any(np.isnan(arr)) or np.any(arr == np.inf):
+            raise ValueError(f"{name} must not contain NaN or +inf (log probabilities)")
+    return log_pi, log_A, log_B
+
+
+def _check_shapes(log_pi, log_B, a_shape) -> None:
     if log_pi.ndim != 1:
         raise ValueError(f"log_pi must have shape (K,), got {log_pi.shape}")
     k = len(log_pi)
     if log_B.ndim != 2 or log_B.shape[1] != k:
         raise ValueError(f"log_B must have shape (N, {k}), got {log_B.shape}")
     n = len(log_B)
-    if log_A.shape != (k, k) and log_A.shape != (max(n - 1, 0), k, k):
+    if tuple(a_shape) not in ((k, k), (max(n - 1, 0), k, k)):
         raise ValueError(
-            f"log_A must have shape ({k}, {k}) or ({n - 1}, {k}, {k}), got {log_A.shape}"
+            f"log_A must have shape ({k}, {k}) or ({n - 1}, {k}, {k}), got {tuple(a_shape)}"
         )
-    for name, arr in (("log_pi", log_pi), ("log_A", log_A), ("log_B", log_B)):
-        if np.any(np.isnan(arr)) or np.any(arr == np.inf):
-            raise ValueError(f"{name} must not contain NaN or +inf (log probabilities)")
-    return log_pi, log_A, log_B

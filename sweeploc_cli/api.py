@@ -19,6 +19,7 @@ from typing import Any
 
 from sweeploc_cli import site_runtime
 from sweeploc_cli.core.context import Prior
+from sweeploc_cli.core.registry import StageRegistry
 from sweeploc_cli.level_choice import MultiLevelSite, open_any_site
 from sweeploc_cli.models import site as site_model
 from sweeploc_cli.site_runtime import Location, PathLike, Settings, Site, Stages
@@ -39,15 +40,18 @@ __all__ = [
 # -- looking before opening --------------------------------------------------------------------
 
 
-def open_site(path: PathLike, level: str | None = None) -> Site | MultiLevelSite:
+def open_site(
+    path: PathLike, registry: StageRegistry | None = None, *, level: str | None = None
+) -> Site | MultiLevelSite:
     """A site opened for queries: its `Site` (pack and build loaded), or for a site with
     several levels its `MultiLevelSite`, whose `locate` tries each level and keeps the best
-    (`level`: open that level's `Site` alone)."""
+    (`level`: open that level's `Site` alone). registry: the stages to use (default: every
+    installed plugin's)."""
     if level is not None:
         from sweeploc_cli.models.levels import level_folder
 
-        return site_runtime.open_site(level_folder(path, level))
-    return open_any_site(path)
+        return site_runtime.open_site(level_folder(path, level), registry)
+    return open_any_site(path, registry)
 
 
 def load_site_pack(path: PathLike) -> site_model.Site:

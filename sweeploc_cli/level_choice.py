@@ -19,6 +19,7 @@ from typing import Any
 
 from sweeploc_cli.core.context import StageContext
 from sweeploc_cli.core.files import write_json_atomic
+from sweeploc_cli.core.registry import StageRegistry
 from sweeploc_cli.core.selection import Selection
 from sweeploc_cli.core.stage import KINDS
 from sweeploc_cli.core.workspace import Workspace
@@ -245,7 +246,9 @@ def each_level(
     return found
 
 
-def open_any_site(path: PathLike) -> Site | MultiLevelSite:
+def open_any_site(path: PathLike, registry: StageRegistry | None = None) -> Site | MultiLevelSite:
     """The `Site` of a single-level pack, or the `MultiLevelSite` of a site with levels."""
     levels = read_levels(path)
-    return open_site(path) if levels is None else MultiLevelSite(levels)
+    if levels is None:
+        return open_site(path, registry)
+    return MultiLevelSite(levels, opener=lambda folder: open_site(folder, registry))

@@ -71,13 +71,27 @@ def test_the_geography_says_where_the_venue_is(mall_imdf, tmp_path):
     assert geo["map_rotation_deg"] == 0.0
 
 
-def test_a_plan_with_levels_needs_one_chosen(mall_imdf, tmp_path):
-    result = run_cli("import-site", mall_imdf, "--out", tmp_path / "site")
-    assert result.returncode == 2
-    assert "2 levels" in one_error_line(result) and "--level" in one_error_line(result)
-    assert not (tmp_path / "site").exists()
-    result = run_cli("import-site", mall_imdf, "--out", tmp_path / "site", "--level", "7")
+def test_a_plan_with_levels_is_imported_whole(mall_imdf, tmp_path):
+    from sweeploc_cli.models.levels import read_levels
+
+    out = tmp_path / "site"
+    result = run_cli("import-site", mall_imdf, "--out", out, "--json")
+    assert result.returncode == 0, result.stderr
+    summary = json.loads(result.stdout)
+    assert list(summary["levels"]) == ["0", "1"]
+    assert summary["levels"]["1"]["plan_level"] == "level-1"
+    levels = read_levels(out)
+    assert levels.ids == ["0", "1"] and [lv.name for lv in levels.levels] == ["Floor 0", "Floor 1"]
+    for lv in levels.levels:  # each level is its fixture, in the one frame of the building
+        assert_matches(load_site(lv.folder), mall_level(int(lv.id)))
+    geographies = [load_site(lv.folder).geography for lv in levels.levels]
+    assert geographies[0] == geographies[1]
+    assert run_cli("validate-site", out).returncode == 0
+    again = run_cli("import-site", mall_imdf, "--out", out)
+    assert again.returncode == 2 and "--force" in one_error_line(again)
+    result = run_cli("import-site", mall_imdf, "--out", tmp_path / "other", "--level", "7")
     assert result.returncode == 2 and "no level '7'" in one_error_line(result)
+    assert not (tmp_path / "other").exists()
 
 
 def test_a_courtyard_is_a_hole_with_walls_all_round(tmp_path):

@@ -17,8 +17,8 @@ def register(cli: click.Group) -> None:
 @click.argument("plan", type=click.Path(path_type=Path))
 @click.option("--out", type=click.Path(path_type=Path), required=True,
               help="The site pack folder to write (its site.json).")  # fmt: skip
-@click.option("--level", help="The level to import (its ordinal, id or name); required when "
-              "the plan has several.")  # fmt: skip
+@click.option("--level", help="The level to import (its ordinal, id or name); without it a "
+              "plan with several levels is imported whole, a level per folder.")  # fmt: skip
 @click.option("--name", help="The site's name (default: the --out folder's name).")
 @click.option("--format", "fmt", type=click.Choice(["imdf", "geojson", "osm"]),
               help="The plan's format (default: from the file).")  # fmt: skip
@@ -37,12 +37,24 @@ def import_site_cmd(plan, out, level, name, fmt, declination_deg, force, as_json
     if as_json:
         emit_json(summary)
         return
+    if "level" not in summary:  # every level of the plan, in SITE/levels/ID/
+        click.echo(f"{summary['site']}/site.json: {summary['format']}, levels "
+                   f"{', '.join(summary['levels'])}")  # fmt: skip
+        for level_id, level in summary["levels"].items():
+            _echo_level(f"  levels/{level_id}/site.json: {level['name']}", level)
+        return
+    _echo_level(
+        f"{summary['site']}/site.json: {summary['format']} level {summary['level']}", summary
+    )
+
+
+def _echo_level(head: str, summary: dict) -> None:
+    indent = " " * (len(head) - len(head.lstrip()))
     click.echo(
-        f"{summary['site']}/site.json: {summary['format']} level {summary['level']}, "
-        f"{summary['landmarks']} landmarks, {summary['obstacles']} obstacles, floor "
+        f"{head}, {summary['landmarks']} landmarks, {summary['obstacles']} obstacles, floor "
         f"{summary['floor_area_m2']:.0f} m2 (accessible {summary['accessible_area_m2']:.0f} m2)"
     )
     if summary["to_check"]:
-        click.echo(f"to check before build-site ({len(summary['to_check'])}):")
+        click.echo(f"{indent}to check before build-site ({len(summary['to_check'])}):")
         for note in summary["to_check"]:
-            click.echo(f"  {note}")
+            click.echo(f"{indent}  {note}")

@@ -49,22 +49,29 @@ MIN_PIECE_M2 = 0.05  # slivers left by snapping are dropped
 MAX_ANCHOR_TO_FRONT_M = 15.0  # a sign candidate this far from any front is a plan error
 FRONT_CLEARANCE_M = 0.5  # validate-site's: the point this far in front must be accessible
 
+AREA_KINDS = (OUTLINE, WALKABLE, ROOM, OBSTACLE)  # what a level's outline and frame come from
+
 
 def plan_to_site(
-    plan: Plan, name: str, level: str | None = None, declination_deg: float | None = None
+    plan: Plan,
+    name: str,
+    level: str | None = None,
+    declination_deg: float | None = None,
+    frame: LocalFrame | None = None,
 ) -> dict:
     """site.json's content for `level` of `plan` (its only level when None); the magnetic
-    declination is the World Magnetic Model's at the venue today unless given."""
+    declination is the World Magnetic Model's at the venue today unless given. frame: the
+    local plane (default: centred on this level; the levels of one site share the plan's)."""
     key = choose_level(plan, level)
     features = [f for f in plan.features if f.level in (key, None)]
     for feature in features:
         check_lon_lat(feature.geometry, feature.source)
         if feature.room is not None:
             check_lon_lat(feature.room, feature.source)
-    areas = [f for f in features if f.kind in (OUTLINE, WALKABLE, ROOM, OBSTACLE)]
+    areas = [f for f in features if f.kind in AREA_KINDS]
     if not any(f.kind == WALKABLE for f in areas):
         raise InputError(f"{plan.source}: {level_words(plan, key)} has no walkable unit")
-    frame = LocalFrame.around([f.geometry for f in areas])
+    frame = frame or LocalFrame.around([f.geometry for f in areas])
     local = [_localized(f, frame) for f in features]
     boundary, holes = _boundary(local, plan, key)
     accessible = _accessible(local, boundary)
@@ -103,6 +110,16 @@ def plan_to_site(
             "defaults": ["ceiling_height_m", "camera"],
         },
     }
+
+
+def plan_frame(plan: Plan) -> LocalFrame:
+    """One local plane for every level of the plan, so its levels share their metres."""
+    areas = [f for f in plan.features if f.kind in AREA_KINDS]
+    for feature in areas:
+        check_lon_lat(feature.geometry, feature.source)
+    if not areas:
+        raise InputError(f"{plan.source} has no area to import")
+    return LocalFrame.around([f.geometry for f in areas])
 
 
 def choose_level(plan: Plan, level: str | None) -> str | None:

@@ -20,6 +20,41 @@ RECALL_MIN_VISIBLE = 0.5
 
 
 RECALL_DISTANCES_M = (0.25, 0.5, 1.0, 5.0)
+# The stated coverages eval checks the reported covariance against: the truth should fall in
+# the 68% (about 1 sigma) and the 95% regions of that share of the localized queries.
+COVERAGE_LEVELS = (0.68, 0.95)
+# The stated coverages of the reliability plot (stated against observed).
+RELIABILITY_LEVELS = tuple(round(0.05 * k, 2) for k in range(1, 20)) + (0.99,)
+
+
+def mahalanobis2(estimate, truth_xy, covariance) -> float | None:
+    """The squared Mahalanobis distance of the error under the reported 2x2 covariance (m2),
+    or None without a usable (positive definite) covariance. The truth lies inside the
+    region of stated coverage p exactly when this is at most chi2_2(p) = -2 ln(1 - p)."""
+    if estimate is None or covariance is None:
+        return None
+    cov = np.asarray(covariance, float)
+    if cov.shape != (2, 2) or not np.all(np.isfinite(cov)):
+        return None
+    try:
+        np.linalg.cholesky(cov)
+    except np.linalg.LinAlgError:
+        return None
+    error = np.subtract(estimate, truth_xy)
+    return float(error @ np.linalg.solve(cov, error))
+
+
+def chi2_2(p: float) -> float:
+    """The p-quantile of chi-square with 2 degrees of freedom (a 2-D Gaussian's regions)."""
+    return -2.0 * math.log(1.0 - p)
+
+
+def coverage(distances2: list[float], levels=COVERAGE_LEVELS) -> dict[str, float | None]:
+    """{"68": share, ...}: the share of the queries whose truth lies in each stated region."""
+    d2 = np.asarray(distances2, float)
+    return {
+        f"{100 * p:g}": _round(float(np.mean(d2 <= chi2_2(p)))) if len(d2) else None for p in levels
+    }
 
 
 def lcs_length(a: list, b: list) -> int:
@@ -133,6 +168,14 @@ def summarise(rows: list[dict]) -> dict:
         "keyframe_recall": _mean(ran, "keyframe_recall"),
         "landmarks_used_mean": _round(np.mean(used)) if used else None,
         "error_to_crb_mean": _round(np.mean(ratios)) if ratios else None,
+        # Is the reported uncertainty honest: the truth inside the 68% and 95% regions of the
+        # covariance, over the localized queries that report one.
+        "coverage": coverage(
+            d2 := [
+                r["mahalanobis2"] for r in ran if r["success"] and r.get("mahalanobis2") is not None
+            ]
+        ),
+        "coverage_queries": len(d2),
         "stage_median_s": {k: _round(np.median(v)) for k, v in stage_s.items()},
         **_level_accuracy(ran),
     }

@@ -10,7 +10,13 @@ from pathlib import Path
 
 from sweeploc_cli import __version__
 from sweeploc_cli.core.files import write_json_atomic
-from sweeploc_cli.evaluate.metrics import error_cdf, summarise
+from sweeploc_cli.evaluate.metrics import (
+    COVERAGE_LEVELS,
+    RELIABILITY_LEVELS,
+    coverage,
+    error_cdf,
+    summarise,
+)
 
 SCHEMA = "sweeploc.report"
 SCHEMA_VERSION = 1
@@ -104,6 +110,8 @@ COLUMNS = (
     ("ident.", "identification_accuracy", "{:.1%}"),
     ("key P", "keyframe_precision", "{:.1%}"),
     ("key R", "keyframe_recall", "{:.1%}"),
+    ("in 68%", "coverage_68", "{:.0%}"),
+    ("in 95%", "coverage_95", "{:.0%}"),
     ("lm used", "landmarks_used_mean", "{:.1f}"),
     ("err/CRB", "error_to_crb_mean", "{:.2f}"),
     ("s/query", "seconds_per_query", "{:.2f}"),
@@ -122,7 +130,8 @@ def report_table(report: dict):
     for name, metrics in report["variants"].items():
         seconds = sum(metrics["stage_median_s"].values()) or None
         within = {f"within_{d}": share for d, share in (metrics.get("within_m") or {}).items()}
-        metrics = {**metrics, **within, "name": name, "seconds_per_query": seconds}
+        covered = {f"coverage_{p}": share for p, share in (metrics.get("coverage") or {}).items()}
+        metrics = {**metrics, **within, **covered, "name": name, "seconds_per_query": seconds}
         table.add_row(*(_cell(metrics.get(key), fmt) for _, key, fmt in columns))
     return table
 
@@ -167,6 +176,47 @@ def plot_error_cdf(report: dict, path: Path) -> Path:
     ax.set_title(f"Error CDF: {report['dataset']['name']} ({report['site']['name']})")
     ax.grid(alpha=0.3)
     ax.legend(loc="lower right", fontsize=8)
+    fig.tight_layout()
+    save_figure_atomically(fig, Path(path))
+    return Path(path)
+
+
+def plot_reliability(report: dict, path: Path) -> Path | None:
+    """Stated against observed coverage of the reported covariance, per variant: a variant on
+    the diagonal states its uncertainty honestly; below it, over-confidently. None when no
+    variant reports a covariance."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from sweeploc_cli.plot import save_figure_atomically
+
+    curves = {}
+    for name, metrics in report["variants"].items():
+        d2 = [
+            row["mahalanobis2"]
+            for rows in report["queries"].values()
+            if (row := rows.get(name)) and row.get("mahalanobis2") is not None
+        ]
+        if d2:
+            observed = coverage(d2, RELIABILITY_LEVELS)
+            curves[metrics["label"]] = [observed[f"{100 * p:g}"] for p in RELIABILITY_LEVELS]
+    if not curves:
+        return None
+    fig = Figure(figsize=(5.2, 5.0), dpi=100)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    ax.plot([0, 1], [0, 1], color="0.6", lw=1, ls="--", label="honest")
+    for label, observed in curves.items():
+        ax.plot(RELIABILITY_LEVELS, observed, marker=".", label=label)
+    for p in COVERAGE_LEVELS:
+        ax.axvline(p, color="0.85", lw=0.8, zorder=0)
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1)
+    ax.set_xlabel("stated coverage of the uncertainty region")
+    ax.set_ylabel("share of localized queries with the truth inside")
+    ax.set_title(f"Reliability: {report['dataset']['name']} ({report['site']['name']})")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper left", fontsize=8)
     fig.tight_layout()
     save_figure_atomically(fig, Path(path))
     return Path(path)

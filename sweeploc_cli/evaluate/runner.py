@@ -25,6 +25,7 @@ from sweeploc_cli.evaluate.dataset_reader import DatasetQuery
 from sweeploc_cli.evaluate.metrics import (
     identification_accuracy,
     keyframe_precision_recall,
+    mahalanobis2,
     position_error_m,
 )
 from sweeploc_cli.paths import safe_file_name
@@ -271,6 +272,11 @@ def query_row(query: DatasetQuery, variant: str, result: Location, scale: float 
         "truth_xy_m": list(truth.position_xy_m),
         "error_m": position_error_m(result.xy_m, truth.position_xy_m) if success else None,
         "crb_m": result.crb_m,
+        "uncertainty_m": result.uncertainty_m if success else None,
+        "covariance_m2": result.covariance_m2 if success else None,
+        "mahalanobis2": mahalanobis2(result.xy_m, truth.position_xy_m, result.covariance_m2)
+        if success
+        else None,
         "identification": identification_accuracy(truth.landmark_sequence, found),
         "keyframe_precision": precision,
         "keyframe_recall": recall,

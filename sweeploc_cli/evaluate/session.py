@@ -19,7 +19,12 @@ from sweeploc_cli.core.registry import StageRegistry, stage_registry
 from sweeploc_cli.core.selection import Selection, resolve_selection
 from sweeploc_cli.errors import InputError
 from sweeploc_cli.evaluate.dataset_reader import load_dataset
-from sweeploc_cli.evaluate.report import build_report, plot_error_cdf, write_report
+from sweeploc_cli.evaluate.report import (
+    build_report,
+    plot_error_cdf,
+    plot_reliability,
+    write_report,
+)
 from sweeploc_cli.evaluate.runner import EvalPlan, evaluate
 from sweeploc_cli.evaluate.variants import DEFAULT_VARIANT, PAPER_VARIANTS, Variant, parse_variant
 from sweeploc_cli.models.levels import level_folders, read_levels
@@ -114,6 +119,7 @@ def run_evaluation(
     write_report(folder, report)
     if plots != "none" and any(v["localized"] for v in report["variants"].values()):
         plot_error_cdf(report, folder / "error_cdf.png")
+        plot_reliability(report, folder / "reliability.png")
     return report
 
 

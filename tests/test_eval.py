@@ -3,6 +3,7 @@
 import json
 import shutil
 
+import numpy as np
 import pytest
 from helpers import one_error_line, run_cli
 
@@ -88,6 +89,41 @@ def test_summary_skips_metrics_the_truth_cannot_support():
                              "5": pytest.approx(2 / 3, abs=1e-4)}  # fmt: skip
 
 
+def test_coverage_counts_the_truths_inside_the_stated_regions():
+    from sweeploc_cli.evaluate.metrics import chi2_2, coverage, mahalanobis2
+
+    # an error of (1, 0) m under sigma_x = 0.5 m is 2 sigma: d2 = 4
+    assert mahalanobis2([1.0, 0.0], [0.0, 0.0], [[0.25, 0.0], [0.0, 1.0]]) == pytest.approx(4.0)
+    # correlated: the error along the long axis of the ellipse counts less
+    cov = [[1.0, 0.9], [0.9, 1.0]]
+    along, across = (mahalanobis2(e, [0, 0], cov) for e in ([1.0, 1.0], [1.0, -1.0]))
+    assert along == pytest.approx(2 / 1.9) and across == pytest.approx(2 / 0.1)
+    assert mahalanobis2([1, 0], [0, 0], None) is None
+    assert mahalanobis2([1, 0], [0, 0], [[1.0, 2.0], [2.0, 1.0]]) is None  # not a covariance
+    assert chi2_2(0.68) == pytest.approx(2.2789, abs=1e-4)  # a 2-D Gaussian's 68% region
+    assert chi2_2(0.95) == pytest.approx(5.9915, abs=1e-4)
+    assert coverage([0.5, 2.0, 3.0, 7.0]) == {"68": 0.5, "95": 0.75}
+    assert coverage([]) == {"68": None, "95": None}
+    rows = [{"error": None, "success": True, "error_m": 1.0, "crb_m": None, "landmarks_used": 3,
+             "identification": None, "keyframe_precision": None, "keyframe_recall": None,
+             "stage_s": {}, "mahalanobis2": d2} for d2 in (0.5, 2.0, 3.0, None)]  # fmt: skip
+    s = summarise(rows)
+    assert s["coverage"] == {"68": pytest.approx(2 / 3, abs=1e-4), "95": 1.0}
+    assert s["coverage_queries"] == 3  # the one without a covariance is left out
+
+
+def test_gaussian_errors_under_their_own_covariance_are_covered_as_stated():
+    from sweeploc_cli.evaluate.metrics import coverage, mahalanobis2
+
+    rng = np.random.default_rng(0)
+    cov = np.array([[0.4, 0.15], [0.15, 0.2]])
+    errors = rng.multivariate_normal([0, 0], cov, 4000)
+    d2 = [mahalanobis2(e, [0, 0], cov) for e in errors]
+    observed = coverage(d2, (0.5, 0.68, 0.95))
+    assert observed == {k: pytest.approx(v, abs=0.02) for k, v in
+                        {"50": 0.5, "68": 0.68, "95": 0.95}.items()}  # fmt: skip
+
+
 # -- variants --------------------------------------------------------------------------------
 
 
@@ -155,6 +191,9 @@ def test_two_query_eval_writes_every_metric_and_a_cdf(dataset, built_tiny_site, 
     assert set(report["queries"]) == {"q000", "q001"}
     png = (report_dir / "error_cdf.png").read_bytes()
     assert png.startswith(b"\x89PNG")
+    assert (report_dir / "reliability.png").read_bytes().startswith(b"\x89PNG")
+    for metrics in report["variants"].values():  # both locators report a covariance
+        assert set(metrics["coverage"]) == {"68", "95"} and metrics["coverage_queries"] >= 1
     plans = sorted(p.name for p in (report_dir / "plots").glob("*.png"))
     assert plans == ["q000-argmax.png", "q000-hmm.png", "q001-argmax.png", "q001-hmm.png"]
     assert "hmm" in result.stdout and "report:" in result.stdout

@@ -66,8 +66,9 @@ def summary(rows: list[dict]) -> dict:
         "seconds_chosen": median(seconds),
         "seconds_given": median(own_seconds),
         "wrong_level": [r["query"] for r in chosen if not r["level_correct"]],
-        "confident_wrong": [r["query"] for r in chosen
-                            if not r["level_correct"] and r["level_confidence"] > 0.9],  # fmt: skip
+        "confident_wrong": [
+            r["query"] for r in chosen if not r["level_correct"] and r["level_confidence"] > 0.9
+        ],  # fmt: skip
     }
 
 
@@ -104,8 +105,10 @@ def main(argv=None) -> int:
                   f"{', '.join(s['confident_wrong']) or 'none'})")  # fmt: skip
     s = summary(rows)
     ratio = s["median_chosen_m"] / s["median_given_m"]
-    print(f"target: level accuracy >= 98%: {s['level_accuracy']:.1%}; median within 10% of "
-          f"the level given: {ratio:.2f}x ({'met' if abs(ratio - 1) <= 0.1 else 'missed'})")
+    print(
+        f"target: level accuracy >= 98%: {s['level_accuracy']:.1%}; median within 10% of "
+        f"the level given: {ratio:.2f}x ({'met' if abs(ratio - 1) <= 0.1 else 'missed'})"
+    )
     return 0
 
 

@@ -20,7 +20,8 @@ identification >= 90% and median error <= 1.5 m at 496; the airport's build <= 6
 
 Run: `python benchmarks/scale.py [--venues food_plaza,mall,terminal,airport] [--queries 30]`
 (about 1.5 h on 2 cores, most of it the builds; `--keep-builds` reuses the builds of an
-earlier run and measures only the queries; `--merge` adds to an earlier run's table).
+earlier run and measures only the queries, `--steps cnn` with it builds just that step;
+`--merge` adds to an earlier run's table).
 """
 
 from __future__ import annotations
@@ -143,6 +144,8 @@ def main(argv=None) -> int:
     parser.add_argument("--merge", action="store_true",
                         help="Add to the venues of an earlier run's results.json (their build "
                         "figures kept when --keep-builds measures none).")  # fmt: skip
+    parser.add_argument("--steps", help="With --keep-builds: build only these steps (e.g. "
+                        "cnn), keeping the rest and an earlier run's figures for them")  # fmt: skip
     parser.add_argument("--step", choices=STEPS, help=argparse.SUPPRESS)  # a child's step
     parser.add_argument("--site", type=Path, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
@@ -154,13 +157,12 @@ def main(argv=None) -> int:
     for venue in args.venues.split(","):
         site = fresh_copy(venue, args.keep_builds)
         landmarks = len(json.loads((site / "site.json").read_text())["landmarks"])
-        steps = {}
-        if not args.keep_builds:
-            for step in STEPS:
-                steps[step] = run_step(step, site)
-                print(f"  {venue} {step}: {steps[step]}", file=sys.stderr, flush=True)
-        if not steps and venue in results:
-            steps = results[venue]["steps"]  # the build measured by an earlier run
+        # the build measured by an earlier run, then what this one builds
+        steps = dict(results[venue]["steps"]) if venue in results else {}
+        todo = args.steps.split(",") if args.steps else ([] if args.keep_builds else STEPS)
+        for step in todo:
+            steps[step] = run_step(step, site)
+            print(f"  {venue} {step}: {steps[step]}", file=sys.stderr, flush=True)
         results[venue] = {"landmarks": landmarks, "steps": steps,
                           **measure_queries(site, args.queries, args.detector)}  # fmt: skip
         print(f"  {venue}: {results[venue]}", file=sys.stderr, flush=True)

@@ -224,3 +224,41 @@ def test_the_onnx_runtime_matches_torch_and_needs_no_torch(tiny_build):
     )
     done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
     assert done.stdout.strip() == "False", done.stderr
+
+
+def test_a_survey_over_the_memory_budget_trains_from_a_file_with_the_same_pixels(
+    tiny_build, monkeypatch
+):
+    """Issue 18: an airport's survey decodes to 20 GB; past the budget the pyramids go to a
+    temporary file, and the training reads back exactly what it would have kept in memory."""
+    from sweeploc_cli.vision import cnn_train
+    from sweeploc_cli.vision.pyramid_store import PyramidFile, decoded_bytes
+
+    _, survey, out, metrics = tiny_build
+    images = list(survey.images)
+    in_memory = cnn_train.prepare_images(images, 800, 512)
+    in_file = cnn_train.prepare_images(images, 800, 512, budget_bytes=0)
+    assert isinstance(in_memory.classifier, list) and isinstance(in_file.classifier, PyramidFile)
+    for kept, stored in ((in_memory.classifier, in_file.classifier),
+                         (in_memory.locator, in_file.locator)):  # fmt: skip
+        assert len(stored) == len(kept) == len(images)
+        for a, b in zip(kept, stored, strict=True):
+            assert [x.shape for x in a] == [x.shape for x in b]
+            assert all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+            b[0][0, 0] = 0  # a read-back level is the caller's own (writable) array
+    assert in_file.classifier[-1:][0][0].flags.writeable
+    width, height = images[0].width, images[0].height
+    real = sum(x.nbytes for x in in_memory.classifier[0] + in_memory.locator[0])
+    assert decoded_bytes(width, height, 512, 800) == pytest.approx(real, rel=0.02)
+    # the whole build from the file gives the very same detector
+    monkeypatch.setattr(cnn_train, "MEMORY_BUDGET_BYTES", 0)
+    from helpers import TINY_SITE
+
+    from sweeploc_cli.models.site import load_site
+
+    again = out.parent / "from-file"
+    again.mkdir()
+    from_file = cnn_detector.build(load_site(TINY_SITE), survey, again, dict(TINY_PARAMS),
+                                   NullProgress())  # fmt: skip
+    assert from_file["locator_loss"] == metrics["locator_loss"]
+    assert from_file["classifier_loss"] == metrics["classifier_loss"]

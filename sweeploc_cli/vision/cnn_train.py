@@ -7,8 +7,10 @@ sees the same image twice. Both loops are seeded and run on the CPU with all cor
 
 from __future__ import annotations
 
+import logging
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import cv2
@@ -33,7 +35,10 @@ from sweeploc_cli.vision.cnn_model import (
     nms,
     to_tensor,
 )
+from sweeploc_cli.vision.pyramid_store import MEMORY_BUDGET_BYTES, PyramidFile, decoded_bytes
 from sweeploc_cli.vision.survey_data import SurveyImage
+
+log = logging.getLogger(__name__)
 
 PYRAMID_LEVELS = 5
 
@@ -49,18 +54,33 @@ NEGATIVE_SCALES = (1.0, 0.6, 0.35)
 @dataclass
 class TrainImages:
     """Survey photos decoded once: classifier pyramids at up to the reference width, locator
-    pyramids at the working width, and the boxes in each one's pixels."""
+    pyramids at the working width (in memory, or in a file for a big survey), and the boxes
+    in each one's pixels."""
 
-    classifier: list[list[np.ndarray]]
+    classifier: Sequence[list[np.ndarray]]
     classifier_boxes: list[np.ndarray]
     labels: list[np.ndarray]
-    locator: list[list[np.ndarray]]
+    locator: Sequence[list[np.ndarray]]
     locator_boxes: list[np.ndarray]
 
 
-def prepare_images(images: list[SurveyImage], reference_width: int, work_width: int):
-    """Decode and downscale the photos (the only time they are read)."""
-    out = TrainImages([], [], [], [], [])
+def prepare_images(
+    images: list[SurveyImage],
+    reference_width: int,
+    work_width: int,
+    budget_bytes: float = MEMORY_BUDGET_BYTES,
+):
+    """Decode and downscale the photos (the only time they are read); their pyramids stay
+    in memory unless they would take more than `budget_bytes` (pyramid_store.py)."""
+    total = sum(decoded_bytes(i.width, i.height, work_width, reference_width) for i in images)
+    stores: tuple[Sequence, Sequence] = ([], [])
+    if total > budget_bytes:
+        log.info(
+            "the survey's %d photos decode to %.1f GB: their pyramids go to a temporary file",
+            len(images), total / 1e9,
+        )  # fmt: skip
+        stores = (PyramidFile(), PyramidFile())
+    out = TrainImages(stores[0], [], [], stores[1], [])
     for item in images:
         image = original = item.read()
         height, width = image.shape[:2]

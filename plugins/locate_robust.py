@@ -14,7 +14,10 @@ the paper's free per-landmark errors, which can make any position consistent.
    bias-prior residual; re-check the inliers at the refined point.
 3. Stay on the accessible floor: a refined point less than a grid step off it is moved onto
    it; farther off, the previous estimate (at first the best cell) is kept.
-4. Covariance sigma^2 (J^T J)^-1 at the solution; CRB of the inliers at the estimate.
+4. Covariance s^2 (J^T J)^-1 at the solution, s the calibrated `uncertainty_sigma_deg`; its
+   68% and 95% regions are those of a 2-D Student t with `region_prior_dof` + n - 2 degrees
+   of freedom (n inliers and the bias prior, less x, y and b): a fix on few landmarks has
+   heavy tails, since nothing checks its landmarks. CRB of the inliers at the estimate.
 
 location.json: compass_bias_deg is b; compass_errors_deg is each landmark's total error
 (observed minus predicted bearing, i.e. b plus its residual), which shows how far off an
@@ -62,6 +65,8 @@ class RobustParams:
     threshold_deg: float
     min_inliers: int
     dilation_cells: int
+    uncertainty_sigma_deg: float = 3.3
+    region_prior_dof: float = 0.6
 
     @classmethod
     def from_conf(cls, conf: dict) -> RobustParams:
@@ -71,6 +76,8 @@ class RobustParams:
             float(conf["inlier_threshold_deg"]),
             int(conf["min_inliers"]),
             int(conf["visibility_dilation_cells"]),
+            float(conf["uncertainty_sigma_deg"]),
+            float(conf["region_prior_dof"]),
         )
         if params.sigma_deg <= 0 or params.bias_prior_deg <= 0 or params.threshold_deg <= 0:
             raise ValueError("sigma_deg, bias_prior_deg and inlier_threshold_deg must be > 0")
@@ -78,6 +85,8 @@ class RobustParams:
             raise ValueError(f"min_inliers must be at least 2, got {params.min_inliers}")
         if params.dilation_cells < 0:
             raise ValueError("visibility_dilation_cells must not be negative")
+        if not params.uncertainty_sigma_deg > 0 or not params.region_prior_dof > 0:
+            raise ValueError("uncertainty_sigma_deg and region_prior_dof must be > 0")
         return params
 
     @property
@@ -210,7 +219,7 @@ def jacobian(xy, landmark_xy, p: RobustParams) -> np.ndarray:
 class RobustLocator(Locator):
     name = "robust"
     preference = 10  # the default
-    version = 2  # 2: its own Cauchy least squares instead of scipy.optimize's
+    version = 3  # 3: calibrated covariance and its regions; 2: its own Cauchy least squares
     description = "position + one common compass bias: grid MSAC hypotheses, robust refinement"
     uses = ("site", "prior")
     settings = (
@@ -235,6 +244,21 @@ class RobustLocator(Locator):
             1,
             "line-of-sight veto looks this many cells around",
             range="0..20",
+        ),
+        Setting(
+            "uncertainty_sigma_deg",
+            3.3,
+            "the bearing noise the reported covariance assumes: calibrated so that its 68% "
+            "region holds the truth 68% of the time on the tuning sets (docs/results.md)",
+            range=">0",
+        ),
+        Setting(
+            "region_prior_dof",
+            0.6,
+            "degrees of freedom of the regions' error model before the fix's own redundancy "
+            "(inliers - 2) is added: small, so a two- or three-landmark fix states a wide 95% "
+            "region (calibrated with uncertainty_sigma_deg)",
+            range=">0",
         ),
     )
 
@@ -293,7 +317,7 @@ class RobustLocator(Locator):
         jac = jacobian(xy, sightings.xy[inlier], p)
         information = jac.T @ jac
         if np.linalg.cond(information) < 1e12:
-            covariance = p.sigma_deg**2 * np.linalg.inv(information)[:2, :2]
+            covariance = p.uncertainty_sigma_deg**2 * np.linalg.inv(information)[:2, :2]
         crb = crb_or_none(xy, sightings.subset(inlier), p.sigma_deg, p.bias_prior_deg)
         if covariance is None or crb is None:
             # e.g. two landmarks in line with the user: any point on that line fits.
@@ -317,6 +341,7 @@ class RobustLocator(Locator):
             intersection_records(used.ids, pairs, points, valid, weights),
             compass_bias_deg=bias,
             compass_errors_deg=error,
+            region_dof=p.region_prior_dof + max(int(inlier.sum()) - 2, 0),
         )
 
 

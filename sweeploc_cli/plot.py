@@ -319,7 +319,10 @@ def _draw_estimate(ax, xy: np.ndarray, location: dict) -> None:
     shape = _ellipse(location.get("covariance_m2"))
     if shape is not None:
         width, height, angle = shape
-        patch = Ellipse(xy, width, height, angle=angle, label="1-sigma ellipse")
+        # the 68% region the locator states (its d2 bound), else a Gaussian's
+        d2 = _finite(((location.get("regions") or {}).get("68") or {}).get("d2"), 2.2789)
+        scale = math.sqrt(d2)
+        patch = Ellipse(xy, scale * width, scale * height, angle=angle, label="68% region")
     else:
         radius = _finite(location.get("uncertainty_m"), None)
         patch = Circle(xy, radius, label="uncertainty") if radius and radius > 0 else None

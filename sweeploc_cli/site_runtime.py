@@ -39,6 +39,7 @@ _LOCATION_KEYS = (
     "xy_m",
     "uncertainty_m",
     "covariance_m2",
+    "regions",
     "crb_m",
     "compass_bias_deg",
     "compass_errors_deg",
@@ -67,6 +68,7 @@ class Location:
     stages: dict[str, dict[str, Any]]
     extra: dict[str, Any] = field(default_factory=dict)
     level: dict[str, Any] | None = None  # a site with levels: which one, how sure (level_choice)
+    regions: dict[str, Any] | None = None  # the d2 bounds of the covariance's 68% and 95% regions
     # What the stages produced, for plots and for looking inside; not part of the JSON.
     artifacts: dict[str, Artifact] = field(default_factory=dict, repr=False, compare=False)
     video: Path | None = field(default=None, repr=False, compare=False)
@@ -96,6 +98,7 @@ class Location:
             xy_m=known["xy_m"],
             uncertainty_m=known["uncertainty_m"],
             covariance_m2=known["covariance_m2"],
+            regions=known["regions"],
             crb_m=known["crb_m"],
             compass_bias_deg=known["compass_bias_deg"],
             compass_errors_deg=known["compass_errors_deg"],

@@ -119,9 +119,17 @@ def test_gaussian_errors_under_their_own_covariance_are_covered_as_stated():
     cov = np.array([[0.4, 0.15], [0.15, 0.2]])
     errors = rng.multivariate_normal([0, 0], cov, 4000)
     d2 = [mahalanobis2(e, [0, 0], cov) for e in errors]
-    observed = coverage(d2, (0.5, 0.68, 0.95))
+    observed = coverage(d2, levels=(0.5, 0.68, 0.95))
     assert observed == {k: pytest.approx(v, abs=0.02) for k, v in
                         {"50": 0.5, "68": 0.68, "95": 0.95}.items()}  # fmt: skip
+    # heavy-tailed (2-D Student t, 1.5 degrees of freedom) errors: the Gaussian regions hold
+    # too few, the t regions the stated share
+    dof = 1.5
+    heavy = errors / np.sqrt(rng.chisquare(dof, len(errors)) / dof)[:, None]
+    d2 = [mahalanobis2(e, [0, 0], cov) for e in heavy]
+    assert coverage(d2)["95"] < 0.85
+    assert coverage(d2, [dof] * len(d2)) == {"68": pytest.approx(0.68, abs=0.02),
+                                             "95": pytest.approx(0.95, abs=0.02)}  # fmt: skip
 
 
 # -- variants --------------------------------------------------------------------------------

@@ -376,7 +376,7 @@ def test_result_contract(tiny, locator):
     result = locator().locate(site, build, observations)
     text = json.dumps(result, allow_nan=False)
     assert set(json.loads(text)) == {
-        "success", "reason", "xy_m", "uncertainty_m", "covariance_m2", "crb_m",
+        "success", "reason", "xy_m", "uncertainty_m", "covariance_m2", "regions", "crb_m",
         "compass_bias_deg", "compass_errors_deg", "landmarks", "intersections", "method",
     }  # fmt: skip
     assert result["success"] and result["reason"] is None
@@ -429,3 +429,29 @@ def test_robust_keeps_to_the_prior_disk(square):
     # rather than placed where the bearings say the user is not.
     far = RobustLocator().locate(site, build, observations, Prior(17.0, 3.0, 1.5))
     assert not far["success"] and "consistent landmarks" in far["reason"]
+
+
+def test_region_bounds_are_the_gaussian_or_student_t_quantiles():
+    from sweeploc_cli.geometry.regions import region_d2
+
+    assert region_d2(0.68) == pytest.approx(2.2789, abs=1e-4)
+    assert region_d2(0.95) == pytest.approx(5.9915, abs=1e-4)
+    assert region_d2(0.95, 1e6) == pytest.approx(region_d2(0.95), rel=1e-4)  # t -> Gaussian
+    assert region_d2(0.95, 2.0) == pytest.approx(2 * (0.05**-1 - 1))  # F(2, 2) by hand
+    assert region_d2(0.95, 0.6) > region_d2(0.95, 3.0) > region_d2(0.95)  # fewer dof: wider
+    with pytest.raises(ValueError):
+        region_d2(1.0)
+    with pytest.raises(ValueError):
+        region_d2(0.5, 0.0)
+
+
+def test_robust_states_wider_regions_for_fixes_on_fewer_landmarks(tiny):
+    site, build = tiny
+    truth = np.array([2.5, 3.0])
+    three = RobustLocator().locate(site, build, observe(build, truth, ["north", "east", "south"]))
+    two = RobustLocator().locate(site, build, observe(build, truth, ["north", "east"]))
+    assert three["regions"]["dof"] == pytest.approx(0.6 + 1)
+    assert two["regions"]["dof"] == pytest.approx(0.6)
+    assert two["regions"]["95"]["d2"] > three["regions"]["95"]["d2"] > 5.99
+    assert MeanIntersectionLocator().locate(site, build, observe(build, truth, ["north", "east",
+                                            "south"]))["regions"]["dof"] is None  # fmt: skip

@@ -10,6 +10,8 @@ import math
 
 import numpy as np
 
+from sweeploc_cli.geometry.regions import region_d2
+
 # A key frame's ROI names a landmark if its centre lies in that landmark's truth box grown by
 # this share of the box on each side: detector boxes are a little looser than the truth's.
 KEY_BOX_GROW = 0.25
@@ -46,15 +48,18 @@ def mahalanobis2(estimate, truth_xy, covariance) -> float | None:
 
 def chi2_2(p: float) -> float:
     """The p-quantile of chi-square with 2 degrees of freedom (a 2-D Gaussian's regions)."""
-    return -2.0 * math.log(1.0 - p)
+    return region_d2(p)
 
 
-def coverage(distances2: list[float], levels=COVERAGE_LEVELS) -> dict[str, float | None]:
-    """{"68": share, ...}: the share of the queries whose truth lies in each stated region."""
+def coverage(
+    distances2: list[float], dofs: list[float | None] | None = None, levels=COVERAGE_LEVELS
+) -> dict[str, float | None]:
+    """{"68": share, ...}: the share of the queries whose truth lies in each stated region;
+    dofs: each query's regions' degrees of freedom (None: Gaussian, as without `dofs`)."""
     d2 = np.asarray(distances2, float)
-    return {
-        f"{100 * p:g}": _round(float(np.mean(d2 <= chi2_2(p)))) if len(d2) else None for p in levels
-    }
+    dofs = dofs if dofs is not None else [None] * len(d2)
+    inside = {p: [d <= region_d2(p, dof) for d, dof in zip(d2, dofs, strict=True)] for p in levels}
+    return {f"{100 * p:g}": _round(np.mean(inside[p])) if len(d2) else None for p in levels}
 
 
 def lcs_length(a: list, b: list) -> int:
@@ -140,6 +145,7 @@ def summarise(rows: list[dict]) -> dict:
     errors = np.array([r["error_m"] for r in ran if r["success"]], float)
     ratios = [r["error_m"] / r["crb_m"] for r in ran if r["success"] and r.get("crb_m")]
     used = [r["landmarks_used"] for r in ran if r["success"]]
+    covered = [r for r in ran if r["success"] and r.get("mahalanobis2") is not None]
     stage_s: dict[str, list[float]] = {}
     for r in ran:
         for kind, seconds in r["stage_s"].items():
@@ -171,11 +177,9 @@ def summarise(rows: list[dict]) -> dict:
         # Is the reported uncertainty honest: the truth inside the 68% and 95% regions of the
         # covariance, over the localized queries that report one.
         "coverage": coverage(
-            d2 := [
-                r["mahalanobis2"] for r in ran if r["success"] and r.get("mahalanobis2") is not None
-            ]
+            [r["mahalanobis2"] for r in covered], [r.get("region_dof") for r in covered]
         ),
-        "coverage_queries": len(d2),
+        "coverage_queries": len(covered),
         "stage_median_s": {k: _round(np.median(v)) for k, v in stage_s.items()},
         **_level_accuracy(ran),
     }

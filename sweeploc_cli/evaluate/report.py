@@ -192,13 +192,14 @@ def plot_reliability(report: dict, path: Path) -> Path | None:
 
     curves = {}
     for name, metrics in report["variants"].items():
-        d2 = [
-            row["mahalanobis2"]
+        rows = [
+            row
             for rows in report["queries"].values()
             if (row := rows.get(name)) and row.get("mahalanobis2") is not None
         ]
-        if d2:
-            observed = coverage(d2, RELIABILITY_LEVELS)
+        if rows:
+            d2, dofs = [r["mahalanobis2"] for r in rows], [r.get("region_dof") for r in rows]
+            observed = coverage(d2, dofs, RELIABILITY_LEVELS)
             curves[metrics["label"]] = [observed[f"{100 * p:g}"] for p in RELIABILITY_LEVELS]
     if not curves:
         return None

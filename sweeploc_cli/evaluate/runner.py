@@ -277,6 +277,7 @@ def query_row(query: DatasetQuery, variant: str, result: Location, scale: float 
         "mahalanobis2": mahalanobis2(result.xy_m, truth.position_xy_m, result.covariance_m2)
         if success
         else None,
+        "region_dof": (result.regions or {}).get("dof") if success else None,
         "identification": identification_accuracy(truth.landmark_sequence, found),
         "keyframe_precision": precision,
         "keyframe_recall": recall,

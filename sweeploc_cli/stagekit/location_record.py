@@ -10,6 +10,7 @@ import math
 
 import numpy as np
 
+from sweeploc_cli.geometry.regions import region_d2
 from sweeploc_cli.geometry.triangulation import crb_radius_m
 from sweeploc_cli.stagekit.sightings import Sightings
 
@@ -46,6 +47,7 @@ def failure(method: str, reason: str, sightings: Sightings | None = None) -> dic
         "xy_m": None,
         "uncertainty_m": None,
         "covariance_m2": None,
+        "regions": None,
         "crb_m": None,
         "compass_bias_deg": None,
         "compass_errors_deg": None,
@@ -72,6 +74,18 @@ def too_few_landmarks(
     )
 
 
+REGION_LEVELS = (0.68, 0.95)  # the stated coverages a locator's `regions` give
+
+
+def regions(dof: float | None) -> dict:
+    """location.json's `regions`: per stated coverage, the d2 bound of its ellipse of
+    `covariance_m2` (the truth x lies in it when (x - xy)^T C^-1 (x - xy) <= d2)."""
+    return {
+        "dof": None if dof is None else _num(dof),
+        **{f"{100 * p:g}": {"d2": _num(region_d2(p, dof))} for p in REGION_LEVELS},
+    }
+
+
 def location_result(
     method: str,
     sightings: Sightings,
@@ -83,8 +97,10 @@ def location_result(
     intersections: list[dict],
     compass_bias_deg: float | None = None,
     compass_errors_deg: np.ndarray | None = None,
+    region_dof: float | None = None,
 ) -> dict:
-    """A successful localization as location.json's dict (finite, rounded numbers)."""
+    """A successful localization as location.json's dict (finite, rounded numbers);
+    region_dof: the degrees of freedom of its error model's regions (None: Gaussian)."""
     xy = np.asarray(xy, float)
     if xy.shape != (2,) or not np.isfinite(xy).all():
         raise ValueError(f"the estimated position must be a finite (x, y), got {xy!r}")
@@ -104,6 +120,7 @@ def location_result(
         "xy_m": [_num(xy[0]), _num(xy[1])],
         "uncertainty_m": _num(uncertainty),
         "covariance_m2": None if cov is None else [[_num(v, 6) for v in row] for row in cov],
+        "regions": None if cov is None else regions(region_dof),
         "crb_m": _num(crb_m),
         "compass_bias_deg": _num(compass_bias_deg),
         "compass_errors_deg": errors,

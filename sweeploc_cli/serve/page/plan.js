@@ -3,7 +3,7 @@
 
 const SVG = "http://www.w3.org/2000/svg";
 const DEG = Math.PI / 180;
-const ELLIPSE_SIGMAS = 1.52; // sqrt of chi-square(2 dof) at 68%: the ellipse holds 68%
+const GAUSSIAN_68_D2 = 2.279; // chi-square(2 dof) at 68%, when the answer states no region
 
 // `level`: which floor of a site with several (undefined: the lowest).
 export async function loadPlan(container, site, level) {
@@ -44,7 +44,9 @@ export function drawAnswer(plan, answer) {
     mark?.classList.add("used");
   }
   if (!at) return;
-  const ellipse = ellipseOf(answer.covariance_m2, answer.uncertainty_m);
+  // The 68% region the answer states: the covariance's ellipse out to its d2 bound.
+  const d2 = answer.regions?.["68"]?.d2 ?? GAUSSIAN_68_D2;
+  const ellipse = ellipseOf(answer.covariance_m2, answer.uncertainty_m, Math.sqrt(d2));
   if (ellipse) {
     overlay.append(element("ellipse", {
       class: "ellipse", cx: at[0], cy: -at[1], rx: ellipse.rx, ry: ellipse.ry,
@@ -64,7 +66,7 @@ export function clearAnswer(plan) {
 
 // The 68% ellipse of a 2x2 covariance (m^2): semi-axes in metres and the major axis's angle
 // from the map's +x axis, counter-clockwise; a circle of `radius` when there is none.
-function ellipseOf(cov, radius) {
+function ellipseOf(cov, radius, scale) {
   if (Array.isArray(cov) && cov.length === 2) {
     const [[a, b], [, d]] = cov;
     const mean = (a + d) / 2;
@@ -73,8 +75,8 @@ function ellipseOf(cov, radius) {
     const minor = Math.max(mean - spread, 0);
     if (Number.isFinite(major) && major > 0) {
       return {
-        rx: ELLIPSE_SIGMAS * Math.sqrt(major),
-        ry: ELLIPSE_SIGMAS * Math.sqrt(minor),
+        rx: scale * Math.sqrt(major),
+        ry: scale * Math.sqrt(minor),
         angleDeg: 0.5 * Math.atan2(2 * b, a - d) / DEG,
       };
     }

@@ -155,7 +155,7 @@ class MovipsFilter(Stage):
 
 class MovipsLocator(Locator):
     name = "movips"
-    version = 1
+    version = 2  # 2: states its regions and low_confidence
     description = "MoVIPS-like baseline: distance along the matched photo's line of sight"
     preference = NEVER_DEFAULT
     settings = ()

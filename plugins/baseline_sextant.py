@@ -259,7 +259,7 @@ def _share(top3: list, k: int) -> float:
 
 class SextantLocator(Locator):
     name = "sextant"
-    version = 1
+    version = 2  # 2: states its regions and low_confidence
     description = "Sextant-like baseline: three-object triangulation from relative bearings"
     preference = NEVER_DEFAULT
     settings = (

@@ -20,7 +20,7 @@ log = logging.getLogger(__name__)
 
 class DifferentialEvolutionLocator(Locator):
     name = "de"
-    version = 1
+    version = 2  # 2: states its regions and low_confidence
     description = "paper eq. 28 minimised by scipy differential evolution"
     settings = (
         Setting(

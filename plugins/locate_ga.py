@@ -90,7 +90,7 @@ def _tournament(fitness: np.ndarray, n: int, size: int, rng: np.random.Generator
 
 class GeneticLocator(Locator):
     name = "ga"
-    version = 1
+    version = 2  # 2: states its regions and low_confidence
     description = "paper eq. 21-28: per-landmark compass errors by a genetic algorithm"
     settings = (
         Setting(

@@ -34,7 +34,7 @@ log = logging.getLogger(__name__)
 
 class MeanIntersectionLocator(Locator):
     name = "mean"
-    version = 1
+    version = 2  # 2: states its regions and low_confidence
     description = "unweighted mean of the pairwise bearing-line intersections (paper: w/o Opt)"
     settings = (
         Setting("sigma_deg", 4.0, "per-bearing noise, for the reported CRB", range=">0"),

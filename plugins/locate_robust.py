@@ -219,7 +219,7 @@ def jacobian(xy, landmark_xy, p: RobustParams) -> np.ndarray:
 class RobustLocator(Locator):
     name = "robust"
     preference = 10  # the default
-    version = 3  # 3: calibrated covariance and its regions; 2: its own Cauchy least squares
+    version = 3  # 3: calibrated covariance, regions, low_confidence; 2: own Cauchy least squares
     description = "position + one common compass bias: grid MSAC hypotheses, robust refinement"
     uses = ("site", "prior")
     settings = (

@@ -129,7 +129,8 @@ def with_level(locations: Mapping[str, Location | None], choice: LevelChoice) ->
     if choice.refused is not None and location.success:
         location = dataclasses.replace(
             location, success=False, reason=choice.refused, xy_m=None, uncertainty_m=None,
-            covariance_m2=None, crb_m=None, intersections=[],
+            covariance_m2=None, regions=None, crb_m=None, intersections=[],
+            low_confidence=None, low_confidence_reason=None,
         )  # fmt: skip
     return dataclasses.replace(location, level=choice.as_dict())
 

@@ -46,6 +46,8 @@ _LOCATION_KEYS = (
     "landmarks",
     "intersections",
     "method",
+    "low_confidence",
+    "low_confidence_reason",
 )
 
 
@@ -69,6 +71,8 @@ class Location:
     extra: dict[str, Any] = field(default_factory=dict)
     level: dict[str, Any] | None = None  # a site with levels: which one, how sure (level_choice)
     regions: dict[str, Any] | None = None  # the d2 bounds of the covariance's 68% and 95% regions
+    low_confidence: bool | None = None  # a fix to take with care, and why (location_record.py)
+    low_confidence_reason: str | None = None
     # What the stages produced, for plots and for looking inside; not part of the JSON.
     artifacts: dict[str, Artifact] = field(default_factory=dict, repr=False, compare=False)
     video: Path | None = field(default=None, repr=False, compare=False)
@@ -99,6 +103,8 @@ class Location:
             uncertainty_m=known["uncertainty_m"],
             covariance_m2=known["covariance_m2"],
             regions=known["regions"],
+            low_confidence=known["low_confidence"],
+            low_confidence_reason=known["low_confidence_reason"],
             crb_m=known["crb_m"],
             compass_bias_deg=known["compass_bias_deg"],
             compass_errors_deg=known["compass_errors_deg"],

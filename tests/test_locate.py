@@ -378,8 +378,10 @@ def test_result_contract(tiny, locator):
     assert set(json.loads(text)) == {
         "success", "reason", "xy_m", "uncertainty_m", "covariance_m2", "regions", "crb_m",
         "compass_bias_deg", "compass_errors_deg", "landmarks", "intersections", "method",
+        "low_confidence", "low_confidence_reason",
     }  # fmt: skip
     assert result["success"] and result["reason"] is None
+    assert isinstance(result["low_confidence"], bool)
     assert [lm["id"] for lm in result["landmarks"]] == ["north", "east", "south"]  # merged
     assert set(result["landmarks"][0]) == {
         "id", "bearing_deg", "residual_deg", "inlier", "t_s", "confidence",
@@ -455,3 +457,22 @@ def test_robust_states_wider_regions_for_fixes_on_fewer_landmarks(tiny):
     assert two["regions"]["95"]["d2"] > three["regions"]["95"]["d2"] > 5.99
     assert MeanIntersectionLocator().locate(site, build, observe(build, truth, ["north", "east",
                                             "south"]))["regions"]["dof"] is None  # fmt: skip
+
+
+def test_a_fix_on_two_landmarks_or_with_a_wide_region_is_marked_low_confidence(tiny):
+    from sweeploc_cli.stagekit.location_record import regions, with_confidence
+
+    site, build = tiny
+    truth = np.array([2.5, 3.0])
+    two = RobustLocator().locate(site, build, observe(build, truth, ["north", "east"]))
+    assert two["low_confidence"] is True and "two landmarks only" in two["low_confidence_reason"]
+    sure = {"id": "a", "inlier": True}
+    tight = {"success": True, "landmarks": [sure] * 4, "covariance_m2": [[0.2, 0.0], [0.0, 0.1]],
+             "regions": regions(6.0)}  # fmt: skip
+    assert with_confidence(tight)["low_confidence"] is False  # 95% reach 1.9 m
+    wide = with_confidence({**tight, "covariance_m2": [[9.0, 0.0], [0.0, 1.0]]})
+    assert wide["low_confidence"] is True and "95% region reaches" in wide["low_confidence_reason"]
+    heavy = with_confidence({**tight, "regions": regions(0.6)})  # the same ellipse, heavy tails
+    assert heavy["low_confidence"] is True
+    failed = RobustLocator().locate(site, build, observe(build, truth, ["north"]))
+    assert failed["low_confidence"] is None and failed["low_confidence_reason"] is None

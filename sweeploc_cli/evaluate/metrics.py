@@ -25,6 +25,8 @@ RECALL_DISTANCES_M = (0.25, 0.5, 1.0, 5.0)
 # The stated coverages eval checks the reported covariance against: the truth should fall in
 # the 68% (about 1 sigma) and the 95% regions of that share of the localized queries.
 COVERAGE_LEVELS = (0.68, 0.95)
+# Errors above these (m) that a locator reported as confident are counted (issue 17).
+CONFIDENT_ERROR_M = (5.0, 10.0)
 # The stated coverages of the reliability plot (stated against observed).
 RELIABILITY_LEVELS = tuple(round(0.05 * k, 2) for k in range(1, 20)) + (0.99,)
 
@@ -146,6 +148,7 @@ def summarise(rows: list[dict]) -> dict:
     ratios = [r["error_m"] / r["crb_m"] for r in ran if r["success"] and r.get("crb_m")]
     used = [r["landmarks_used"] for r in ran if r["success"]]
     covered = [r for r in ran if r["success"] and r.get("mahalanobis2") is not None]
+    localized = [r for r in ran if r["success"]]
     stage_s: dict[str, list[float]] = {}
     for r in ran:
         for kind, seconds in r["stage_s"].items():
@@ -180,6 +183,18 @@ def summarise(rows: list[dict]) -> dict:
             [r["mahalanobis2"] for r in covered], [r.get("region_dof") for r in covered]
         ),
         "coverage_queries": len(covered),
+        # Gross errors the locator did not mark low_confidence: what a user would trust wrongly.
+        "confident_errors_over_m": {
+            f"{d:g}": sum(
+                1
+                for r in ran
+                if r["success"] and r["error_m"] > d and r.get("low_confidence") is False
+            )
+            for d in CONFIDENT_ERROR_M
+        },  # fmt: skip
+        "low_confidence_share": _round(np.mean([bool(r.get("low_confidence")) for r in localized]))
+        if localized
+        else None,
         "stage_median_s": {k: _round(np.median(v)) for k, v in stage_s.items()},
         **_level_accuracy(ran),
     }

@@ -112,6 +112,7 @@ COLUMNS = (
     ("key R", "keyframe_recall", "{:.1%}"),
     ("in 68%", "coverage_68", "{:.0%}"),
     ("in 95%", "coverage_95", "{:.0%}"),
+    ("sure >5m", "confident_over_5", "{}"),
     ("lm used", "landmarks_used_mean", "{:.1f}"),
     ("err/CRB", "error_to_crb_mean", "{:.2f}"),
     ("s/query", "seconds_per_query", "{:.2f}"),
@@ -131,6 +132,8 @@ def report_table(report: dict):
         seconds = sum(metrics["stage_median_s"].values()) or None
         within = {f"within_{d}": share for d, share in (metrics.get("within_m") or {}).items()}
         covered = {f"coverage_{p}": share for p, share in (metrics.get("coverage") or {}).items()}
+        sure = metrics.get("confident_errors_over_m") or {}
+        covered["confident_over_5"] = sure.get("5")
         metrics = {**metrics, **within, **covered, "name": name, "seconds_per_query": seconds}
         table.add_row(*(_cell(metrics.get(key), fmt) for _, key, fmt in columns))
     return table

@@ -278,6 +278,7 @@ def query_row(query: DatasetQuery, variant: str, result: Location, scale: float 
         if success
         else None,
         "region_dof": (result.regions or {}).get("dof") if success else None,
+        "low_confidence": result.low_confidence if success else None,
         "identification": identification_accuracy(truth.landmark_sequence, found),
         "keyframe_precision": precision,
         "keyframe_recall": recall,

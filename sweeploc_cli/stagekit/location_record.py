@@ -171,3 +171,30 @@ def _num(value, decimals: int = DECIMALS):
         raise ValueError(f"non-finite number in a location result: {value}")
     rounded = round(value, decimals)
     return 0.0 if rounded == 0 else rounded
+
+
+# A fix whose 95% region reaches farther than this from the estimate is not a confident one:
+# on the tuning sets every error above 5 m had a 95% region reaching past 13 m.
+LOW_CONFIDENCE_REACH_M = 5.0
+
+
+def with_confidence(location: dict) -> dict:
+    """location.json's dict with `low_confidence` and its reason: a fix that rests on two
+    landmarks only (nothing cross-checks them), that states no uncertainty, or whose 95%
+    region reaches farther than LOW_CONFIDENCE_REACH_M (None for a failed localization)."""
+    reason = None
+    if location.get("success"):
+        inliers = sum(1 for lm in location.get("landmarks", []) if lm.get("inlier", True))
+        cov, bounds = location.get("covariance_m2"), location.get("regions") or {}
+        reach = None
+        if cov is not None:
+            d2 = (bounds.get("95") or {}).get("d2") or region_d2(0.95)
+            reach = math.sqrt(max(float(np.linalg.eigvalsh(np.asarray(cov, float)).max()), 0) * d2)
+        if inliers <= 2:
+            reason = "it rests on two landmarks only: nothing cross-checks them"
+        elif reach is None:
+            reason = "it states no uncertainty"
+        elif reach > LOW_CONFIDENCE_REACH_M:
+            reason = f"its 95% region reaches {reach:.1f} m from the estimate"
+    low = None if not location.get("success") else reason is not None
+    return {**location, "low_confidence": low, "low_confidence_reason": reason}

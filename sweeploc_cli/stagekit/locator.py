@@ -13,7 +13,7 @@ from sweeploc_cli.core.context import Prior, StageContext
 from sweeploc_cli.core.stage import Artifact, Stage
 from sweeploc_cli.models.site import Site
 from sweeploc_cli.models.site_build import SiteBuild
-from sweeploc_cli.stagekit.location_record import too_few_landmarks
+from sweeploc_cli.stagekit.location_record import too_few_landmarks, with_confidence
 from sweeploc_cli.stagekit.sightings import Sightings, observations_of, usable_sightings
 
 
@@ -42,8 +42,8 @@ class Locator(Stage):
         sightings = usable_sightings(observations, build)
         too_few = too_few_landmarks(self.name, sightings, self.landmarks_needed(), source)
         if too_few is not None:
-            return too_few
-        return self.solve(site, build, sightings, prior)
+            return with_confidence(too_few)
+        return with_confidence(self.solve(site, build, sightings, prior))
 
     def landmarks_needed(self) -> int:
         return 2

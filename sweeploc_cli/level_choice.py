@@ -1,6 +1,6 @@
 """A site with several levels, opened for queries: every level is a `Site` of its own, and a
 query that does not say its level runs on each and keeps the level whose answer fits best
-(docs/site-pack.md#several-levels, docs/commands.md#locate).
+(docs/site-pack.md#several-levels, docs/commands.md#the-level-of-a-site-with-several).
 
 Why per level, not one model over all floors: every stage already works on one floor plan, so
 a level needs nothing new; the price is that the stages run once per level (measured in

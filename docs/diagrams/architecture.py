@@ -26,7 +26,7 @@ LAYERS = [
     (
         4,
         "site_runtime.py  query.py",
-        "a site opened for queries; a query's inputs opened",
+        "a site opened (level_choice.py: its levels); a query's inputs",
         "#d9ead3",
     ),
     (

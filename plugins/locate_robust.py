@@ -14,10 +14,11 @@ the paper's free per-landmark errors, which can make any position consistent.
    bias-prior residual; re-check the inliers at the refined point.
 3. Stay on the accessible floor: a refined point less than a grid step off it is moved onto
    it; farther off, the previous estimate (at first the best cell) is kept.
-4. Covariance s^2 (J^T J)^-1 at the solution, s the calibrated `uncertainty_sigma_deg`; its
-   68% and 95% regions are those of a 2-D Student t with `region_prior_dof` + n - 2 degrees
-   of freedom (n inliers and the bias prior, less x, y and b): a fix on few landmarks has
-   heavy tails, since nothing checks its landmarks. CRB of the inliers at the estimate.
+4. Covariance s^2 (J^T J)^-1 at the solution, s the calibrated `uncertainty_sigma_deg`, cut
+   to the floor (the Gaussian's part in walls and solids dropped); its 68% and 95% regions
+   are those of a 2-D Student t with `region_prior_dof` + n - 2 degrees of freedom (n inliers
+   and the bias prior, less x, y and b): a fix on few landmarks has heavier tails, since
+   little checks its landmarks. CRB of the inliers at the estimate.
 
 location.json: compass_bias_deg is b; compass_errors_deg is each landmark's total error
 (observed minus predicted bearing, i.e. b plus its residual), which shows how far off an
@@ -43,7 +44,7 @@ from sweeploc_cli.geometry.triangulation import (
     weighted_centre,
     wrap_deg,
 )
-from sweeploc_cli.stagekit.floor import snap_to_accessible
+from sweeploc_cli.stagekit.floor import floor_cut_covariance, snap_to_accessible
 from sweeploc_cli.stagekit.location_record import (
     crb_or_none,
     failure,
@@ -65,8 +66,8 @@ class RobustParams:
     threshold_deg: float
     min_inliers: int
     dilation_cells: int
-    uncertainty_sigma_deg: float = 3.3
-    region_prior_dof: float = 0.6
+    uncertainty_sigma_deg: float = 3.46
+    region_prior_dof: float = 3.0
 
     @classmethod
     def from_conf(cls, conf: dict) -> RobustParams:
@@ -247,14 +248,14 @@ class RobustLocator(Locator):
         ),
         Setting(
             "uncertainty_sigma_deg",
-            3.3,
+            3.46,
             "the bearing noise the reported covariance assumes: calibrated so that its 68% "
             "region holds the truth 68% of the time on the tuning sets (docs/results.md)",
             range=">0",
         ),
         Setting(
             "region_prior_dof",
-            0.6,
+            3.0,
             "degrees of freedom of the regions' error model before the fix's own redundancy "
             "(inliers - 2) is added: small, so a two- or three-landmark fix states a wide 95% "
             "region (calibrated with uncertainty_sigma_deg)",
@@ -279,7 +280,7 @@ class RobustLocator(Locator):
         if best.inlier.sum() < p.min_inliers:
             return self._too_few_inliers(best, sightings, p)
         xy, bias, inlier = self._refine_on_floor(site, build, best, visible, sightings, p)
-        return self._result(xy, bias, inlier, sightings, build, p)
+        return self._result(site, xy, bias, inlier, sightings, build, p)
 
     def _refine_on_floor(self, site, build, best, visible, sightings, p):
         """Steps 2-3: refine, re-check the inliers, keep the estimate on the floor.
@@ -312,12 +313,13 @@ class RobustLocator(Locator):
             sightings,
         )
 
-    def _result(self, xy, bias, inlier, sightings, build, p) -> dict:
+    def _result(self, site, xy, bias, inlier, sightings, build, p) -> dict:
         covariance = None
         jac = jacobian(xy, sightings.xy[inlier], p)
         information = jac.T @ jac
         if np.linalg.cond(information) < 1e12:
             covariance = p.uncertainty_sigma_deg**2 * np.linalg.inv(information)[:2, :2]
+            covariance = floor_cut_covariance(site, xy, covariance)
         crb = crb_or_none(xy, sightings.subset(inlier), p.sigma_deg, p.bias_prior_deg)
         if covariance is None or crb is None:
             # e.g. two landmarks in line with the user: any point on that line fits.

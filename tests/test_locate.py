@@ -452,8 +452,8 @@ def test_robust_states_wider_regions_for_fixes_on_fewer_landmarks(tiny):
     truth = np.array([2.5, 3.0])
     three = RobustLocator().locate(site, build, observe(build, truth, ["north", "east", "south"]))
     two = RobustLocator().locate(site, build, observe(build, truth, ["north", "east"]))
-    assert three["regions"]["dof"] == pytest.approx(0.6 + 1)
-    assert two["regions"]["dof"] == pytest.approx(0.6)
+    assert three["regions"]["dof"] == pytest.approx(3.0 + 1)
+    assert two["regions"]["dof"] == pytest.approx(3.0)
     assert two["regions"]["95"]["d2"] > three["regions"]["95"]["d2"] > 5.99
     assert MeanIntersectionLocator().locate(site, build, observe(build, truth, ["north", "east",
                                             "south"]))["regions"]["dof"] is None  # fmt: skip
@@ -476,3 +476,18 @@ def test_a_fix_on_two_landmarks_or_with_a_wide_region_is_marked_low_confidence(t
     assert heavy["low_confidence"] is True
     failed = RobustLocator().locate(site, build, observe(build, truth, ["north"]))
     assert failed["low_confidence"] is None and failed["low_confidence_reason"] is None
+
+
+def test_the_floor_cuts_the_stated_uncertainty(tiny):
+    """A Gaussian wider than the room: the part beyond the walls is dropped, so what the fix
+    states shrinks to what the floor allows (the tiny site is 12 x 10 m)."""
+    from sweeploc_cli.stagekit.floor import floor_cut_covariance
+
+    site, _ = tiny
+    wide = np.diag([100.0, 4.0])  # 10 m along x: most of it outside the room
+    cut = floor_cut_covariance(site, [6.0, 5.0], wide)
+    assert cut[0, 0] < 0.2 * wide[0, 0]  # about 12^2 / 12 = 12 for a uniform spread
+    assert cut[1, 1] == pytest.approx(wide[1, 1], rel=0.25)  # +-2 m fits in the 10 m
+    small = np.diag([0.01, 0.01])
+    assert floor_cut_covariance(site, [3.0, 7.0], small) == pytest.approx(small, abs=0.002)
+    assert np.array_equal(floor_cut_covariance(site, [6.0, 5.0], wide), cut)  # seeded

@@ -66,3 +66,27 @@ def outside_penalty(site, cost_per_m2: float) -> Callable[[np.ndarray], np.ndarr
 def site_extent_m(site) -> float:
     minx, miny, maxx, maxy = site.boundary.bounds
     return float(math.hypot(maxx - minx, maxy - miny))
+
+
+# Draws of the position's Gaussian used to cut it to the floor: the covariance of what stays
+# is good to a few percent, in about a millisecond.
+FLOOR_CUT_DRAWS = 4000
+FLOOR_CUT_MIN_KEPT = 200
+
+
+def floor_cut_covariance(site, xy, covariance) -> np.ndarray:
+    """The position covariance once the floor plan has its say: the Gaussian N(xy, C) without
+    the part of it that lies in walls and solids, as its second moment about xy.
+
+    Bearings alone cannot tell a position in a 12 m corridor from one 10 m into the shop
+    beside it; the floor can. The draws are seeded, so the same fix states the same
+    uncertainty. Where almost nothing of the Gaussian is on the floor, C is kept.
+    """
+    cov = np.asarray(covariance, float)
+    rng = np.random.default_rng(0)
+    draws = rng.multivariate_normal(np.asarray(xy, float), cov, FLOOR_CUT_DRAWS, method="cholesky")
+    kept = draws[site.geometry.is_accessible(draws)]
+    if len(kept) < FLOOR_CUT_MIN_KEPT:
+        return cov
+    offset = kept - np.asarray(xy, float)
+    return offset.T @ offset / len(kept)

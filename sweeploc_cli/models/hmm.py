@@ -220,12 +220,17 @@ class RepeatSteps:
     def shape(self) -> tuple[int, int, int]:
         return (len(self.repeat), *self.A.shape)
 
-    def log_step(self, log_base: np.ndarray, score: np.ndarray, t: int) -> np.ndarray:
-        """score[:, None] + log of the matrix into observation t, [from, to]; `log_base` is
-        log(A), computed once."""
+    def log_step_to(
+        self, log_base_to: np.ndarray, score: np.ndarray, t: int, out: np.ndarray | None = None
+    ) -> np.ndarray:
+        """score + log of the matrix into observation t, laid out [to, from] (so that the
+        best predecessor of each landmark is a scan along a row), into `out` if given;
+        `log_base_to` is log(A).T, contiguous, computed once. One K x K addition: the
+        staying-put factor 1 - r is added to the score first, the diagonal set after."""
         r = self.repeat[t - 1]
         with np.errstate(divide="ignore"):
-            candidates = score[:, None] + (log_base + np.log1p(-r) if r else log_base)
+            moving = score + np.log1p(-r) if r else score
+            candidates = np.add(moving[None, :], log_base_to, out=out)
             diagonal = np.arange(len(score))
             candidates[diagonal, diagonal] = score + np.log((1 - r) * np.diag(self.A) + r)
         return candidates
@@ -255,16 +260,18 @@ def viterbi(log_pi, log_A, log_B) -> tuple[np.ndarray, float]:
         return np.zeros(0, np.int64), 0.0
     if isinstance(log_A, RepeatSteps):
         with np.errstate(divide="ignore"):
-            log_base = np.log(log_A.A)
+            log_base_to = np.ascontiguousarray(np.log(log_A.A).T)
+        buffer = np.empty((k, k))
     back = np.zeros((n, k), np.int64)
     score = log_pi + log_B[0]
+    rows = np.arange(k)
     for t in range(1, n):
         if isinstance(log_A, RepeatSteps):
-            candidates = log_A.log_step(log_base, score, t)
+            candidates = log_A.log_step_to(log_base_to, score, t, out=buffer)  # [to, from]
         else:
-            candidates = score[:, None] + _step(log_A, t)  # [from, to]
-        back[t] = np.argmax(candidates, axis=0)
-        score = candidates[back[t], np.arange(k)] + log_B[t]
+            candidates = (score[:, None] + _step(log_A, t)).T  # [to, from]
+        back[t] = np.argmax(candidates, axis=1)
+        score = candidates[rows, back[t]] + log_B[t]
     path = np.zeros(n, np.int64)
     path[-1] = int(np.argmax(score))
     for t in range(n - 1, 0, -1):

@@ -318,6 +318,8 @@ def _print_location(site, loc: dict) -> None:
         spread = loc.get("uncertainty_m")
         spread = "" if spread is None else f" +- {spread:.2f} m"
         stdout.print(f"position ({x:.2f}, {y:.2f}) m{spread}{extra}")
+        if loc.get("low_confidence"):
+            stdout.print(f"low confidence: {loc['low_confidence_reason']}", highlight=False)
     if loc.get("level"):
         level = loc["level"]
         how = "given" if level["chosen_by"] == "given" else f"confidence {level['confidence']:.2f}"

@@ -337,3 +337,16 @@ def test_a_fix_that_chance_explains_as_well_is_not_believed(tmp_path):
     answer = with_level({"1": None, "2": weak}, choice)
     assert not answer.success and answer.xy_m is None and answer.reason == choice.refused
     assert answer.level["id"] == "2" and answer.level["chance_score"] == 8.0
+
+
+def test_locate_build_builds_every_level_it_runs_on(two_level_dataset, tmp_path):
+    from sweeploc_cli.sitebuild.tables import find_site_build
+
+    site = write_two_levels(tmp_path / "unbuilt")
+    clip = two_level_dataset / "q000"
+    result = run_cli(
+        "locate", clip / "video.mp4", clip / "compass.csv", "--site", site, *ORACLE, "--build",
+        "--work", tmp_path / "w", "--json",
+    )  # fmt: skip
+    assert result.returncode in (0, 1), result.stderr  # built; localized or not
+    assert all(find_site_build(load_site(folder))[0] for _, folder in level_folders(site))

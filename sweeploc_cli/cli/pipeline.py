@@ -196,7 +196,7 @@ def locate_cmd(
     if build:
         from sweeploc_cli.cli.sites import build_if_needed
 
-        build_if_needed(site, choices, registry)
+        build_if_needed(site, choices, registry, level)
     loaded = open_site_or_fail(site, registry, any_level=True)
     _check_plot_path(plot)
     work = work or Path(video).with_suffix(".sweeploc")

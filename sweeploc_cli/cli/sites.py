@@ -313,13 +313,14 @@ class _RichBuildProgress:
         return advance
 
 
-def build_if_needed(site: Path, choices, registry) -> None:
-    """`locate --build`: what `build-site` would do for the detector the query will use."""
+def build_if_needed(site: Path, choices, registry, level: str | None = None) -> None:
+    """`locate --build`: what `build-site` would do for the detector the query will use, on
+    every level the query runs on."""
     from sweeploc_cli.core.selection import default_stage
     from sweeploc_cli.sitebuild.detectors import DEFAULT_SURVEY_PER_LANDMARK
     from sweeploc_cli.sitebuild.run import build_everything
 
-    loaded = load_site_or_fail(site)
+    levels = each_level(site, level)
     # Without a build, the default is the most preferred detector this install can build.
     from sweeploc_cli.vision.detector import build_unavailable
 
@@ -328,10 +329,12 @@ def build_if_needed(site: Path, choices, registry) -> None:
     if family and "detect" not in dict(choices) and build_unavailable(family):
         log.warning("%s; building the sift detector instead", build_unavailable(family))
         family = "sift"
-    with progress_bar() as bar:
-        build_everything(
-            loaded,
-            detectors=[family] if family else [],
-            keep_current=True,  # a current build is kept, whatever its --sweeps
-            progress=rich_build_reporter(bar, DEFAULT_SURVEY_PER_LANDMARK * len(loaded.landmarks)),
-        )
+    for _, loaded in levels:
+        with progress_bar() as bar:
+            photos = DEFAULT_SURVEY_PER_LANDMARK * len(loaded.landmarks)
+            build_everything(
+                loaded,
+                detectors=[family] if family else [],
+                keep_current=True,  # a current build is kept, whatever its --sweeps
+                progress=rich_build_reporter(bar, photos),
+            )

@@ -56,13 +56,14 @@ def tiny_clip(tmp_path_factory, built_tiny_site) -> Path:
 @pytest.fixture(scope="session")
 def sift_tiny_site(tmp_path_factory, built_tiny_site) -> Path:
     """The built tiny site with a sift detector, indexed from its own survey at the clips'
-    320x240 (at the site's 160x120 SIFT finds too little)."""
+    320x240 (at the site's 160x120 SIFT finds too little). Six photos a landmark: with four,
+    one draw of the survey left the H.264 re-encoded sweep of test_serve one board short."""
     from sweeploc_cli.models.site import load_site
     from sweeploc_cli.sim.survey import survey_site
     from sweeploc_cli.sitebuild.run import build_vision
 
     folder = tmp_path_factory.mktemp("sift-site") / "tiny"
     shutil.copytree(built_tiny_site, folder)
-    survey_site(load_site(folder), folder / "survey", per_landmark=4, seed=0, size=(320, 240))
-    build_vision(load_site(folder), folder / "build", ["sift"], survey_per_landmark=4)
+    survey_site(load_site(folder), folder / "survey", per_landmark=6, seed=0, size=(320, 240))
+    build_vision(load_site(folder), folder / "build", ["sift"], survey_per_landmark=6)
     return folder

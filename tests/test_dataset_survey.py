@@ -65,3 +65,21 @@ def test_survey_writes_photos_with_coco_boxes(tmp_path):
             assert 0 <= x and 0 <= y and x + w <= 320 and y + h <= 240
     # The photo is taken of its target: nearly always it is in the picture (people may hide it).
     assert targets_boxed >= 10
+
+
+def test_survey_is_the_same_from_one_process_or_two(tmp_path):
+    """Each photo has its own random stream (issue 18), so a pool renders the same survey."""
+    from sweeploc_cli.models.site import load_site
+    from sweeploc_cli.sim.survey import survey_site
+
+    site = load_site(TINY_SITE)
+    one = survey_site(site, tmp_path / "one", 2, 7, (96, 72), jobs=1)
+    two = survey_site(load_site(TINY_SITE), tmp_path / "two", 2, 7, (96, 72), jobs=2)
+    assert one == two and len(one["images"]) == 8
+    for image in one["images"]:
+        name = image["file_name"]
+        assert (tmp_path / "one" / name).read_bytes() == (tmp_path / "two" / name).read_bytes()
+    # Photo k of a landmark does not depend on how many photos per landmark were asked for.
+    fewer = survey_site(load_site(TINY_SITE), tmp_path / "fewer", 1, 7, (96, 72), jobs=1)
+    firsts = [i["viewpoint"] for i in one["images"] if i["file_name"].endswith("_00.jpg")]
+    assert [i["viewpoint"] for i in fewer["images"]] == firsts

@@ -295,8 +295,14 @@ def make_dataset_cmd(
 @click.option("--size", type=SIZE, help="Photo size WxH (default the site's camera).")
 @click.option("--out", "out", type=click.Path(path_type=Path), required=True)
 @level_option("The level of a site with several levels to photograph.")
+@click.option(
+    "--jobs",
+    type=click.IntRange(1, 256),
+    help="Processes rendering photos (default: every core for 600 photos or more); the "
+    "photos are the same whatever the count.",
+)
 @click.option("--json", "as_json", is_flag=True, help="Print a summary as JSON.")
-def survey(site, per_landmark, seed, size, out, level, as_json) -> None:
+def survey(site, per_landmark, seed, size, out, level, jobs, as_json) -> None:
     """Render survey photos of every landmark with COCO box annotations."""
     from sweeploc_cli.sim.survey import survey_site
 
@@ -309,7 +315,13 @@ def survey(site, per_landmark, seed, size, out, level, as_json) -> None:
     with progress_bar() as progress:
         task = progress.add_task("survey photos", total=total)
         coco = survey_site(
-            loaded, out, per_landmark, seed, size, progress=lambda k: progress.advance(task, k)
+            loaded,
+            out,
+            per_landmark,
+            seed,
+            size,
+            progress=lambda k: progress.advance(task, k),
+            jobs=jobs,
         )
     summary = {
         "out": str(out),

@@ -66,11 +66,13 @@ def ensure_survey(
                 f"survey {own}: {report.errors[0]}{more}; run `sweeploc check-survey {site.folder}`"
             )
         return own, False
-    spec = json.dumps([site_hash, int(per_landmark), int(seed)])
+    from sweeploc_cli.sim.survey import SURVEY_RENDERER_VERSION, survey_site
+
+    # The renderer's version is in the key: a survey it would now render otherwise is stale.
+    spec = json.dumps([site_hash, int(per_landmark), int(seed), SURVEY_RENDERER_VERSION])
     folder = build_folder / f"survey-{hashlib.sha256(spec.encode()).hexdigest()[:8]}"
     if (folder / "annotations.json").is_file():
         return folder, False
-    from sweeploc_cli.sim.survey import survey_site
 
     with staging_folder(folder) as staging:
         survey_site(site, staging / "out", per_landmark, seed, progress=progress)

@@ -42,22 +42,59 @@ DATA_SEED = 18
 
 
 def run_step(step: str, site: Path) -> dict:
-    """One build step in its own process: wall time (s) and peak memory (MiB)."""
+    """One build step in its own process: wall time (s) and peak memory (MiB), the latter
+    summed over the step's processes (the survey renders in a pool)."""
     started = time.perf_counter()
     child = subprocess.Popen(
         [sys.executable, __file__, "--step", step, "--site", str(site)],
         stdout=subprocess.PIPE,
     )
+    tree_peak = TreeMemory(child.pid)
     assert child.stdout is not None
     out = child.stdout.read()
+    tree_peak.stop()
     _, status, usage = os.wait4(child.pid, 0)
     child.returncode = os.waitstatus_to_exitcode(status)
     wall = time.perf_counter() - started
-    measured = {"wall_s": wall, "peak_mib": usage.ru_maxrss / 1024}
+    peak = max(usage.ru_maxrss / 1024, tree_peak.peak_bytes / 2**20)
+    measured = {"wall_s": wall, "peak_mib": peak}
     if child.returncode != 0:  # e.g. -9: the kernel's out-of-memory killer
         print(f"{site.name}: build step {step} failed (exit {child.returncode})", file=sys.stderr)
         return {**measured, "bytes": 0, "failed": f"exit {child.returncode}"}
     return {**measured, **json.loads(out)}
+
+
+class TreeMemory:
+    """The largest resident size of a process and all its descendants together, sampled
+    every 0.2 s (rusage gives only the largest single process)."""
+
+    def __init__(self, pid: int):
+        import threading
+
+        self.peak_bytes = 0
+        self._done = threading.Event()
+        self._thread = threading.Thread(target=self._watch, args=(pid,), daemon=True)
+        self._thread.start()
+
+    def _watch(self, pid: int) -> None:
+        import psutil
+
+        try:
+            root = psutil.Process(pid)
+            while not self._done.wait(0.2):
+                total = 0
+                for proc in [root, *root.children(recursive=True)]:
+                    try:
+                        total += proc.memory_info().rss
+                    except psutil.Error:  # a worker that ended between listing and reading
+                        pass
+                self.peak_bytes = max(self.peak_bytes, total)
+        except psutil.Error:  # the step has ended
+            return
+
+    def stop(self) -> None:
+        self._done.set()
+        self._thread.join()
 
 
 def child_step(step: str, site_dir: Path) -> None:

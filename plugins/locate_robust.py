@@ -7,9 +7,11 @@ the paper's free per-landmark errors, which can make any position consistent.
 
 1. Hypotheses on the site build's accessible grid: for each cell, the residuals r_n to every
    landmark and candidate biases b in {r_n} + {0}; score each (cell, b) by the truncated
-   quadratic MSAC cost sum_n min(wrap(r_n - b)^2, T^2) / sigma^2 + b^2 / sigma_b^2, counting
-   a landmark the cell cannot see as an outlier; then the inliers' closed-form MAP bias and a
-   rescore. All cells at once in numpy.
+   quadratic MSAC cost sum_n min(wrap(r_n - b)^2 - 2 sigma^2 ln v_n, T^2) / sigma^2
+   + b^2 / sigma_b^2, where v_n is the build's likelihood that a detector in the cell reports
+   landmark n (view angle, range, the share of the board in sight): a board seen edge-on or
+   half hidden costs a little, one the cell cannot see at all is an outlier. Then the
+   inliers' closed-form MAP bias and a rescore. All cells at once in numpy.
 2. Refine (x, y, b) from the best cell with a Cauchy-loss least squares on the inliers plus the
    bias-prior residual; re-check the inliers at the refined point.
 3. Stay on the accessible floor: a refined point less than a grid step off it is moved onto
@@ -105,32 +107,42 @@ class Hypothesis:
     cost: float
 
 
+def visibility_penalty(likelihood: np.ndarray, p: RobustParams) -> np.ndarray:
+    """(C, N) float32 -2 sigma^2 ln v in deg^2, the MSAC cost a landmark of detection
+    likelihood v adds before the cap T^2; infinite where v = 0 (always an outlier there)."""
+    with np.errstate(divide="ignore"):
+        penalty = np.float32(-2 * p.sigma_deg**2) * np.log(likelihood.astype(np.float32))
+    return penalty.astype(np.float32)
+
+
 def grid_hypothesis(
-    grid_xy: np.ndarray, visible: np.ndarray, sightings: Sightings, p: RobustParams
+    grid_xy: np.ndarray, penalty: np.ndarray, sightings: Sightings, p: RobustParams
 ) -> Hypothesis:
     """The best (cell, bias) under the MSAC cost, with the inliers' MAP bias (step 1).
 
-    grid_xy (C, 2); visible (C, N): observation n's landmark can be seen from cell c.
-    Branch and bound: a cell that cannot see k of the landmarks costs at least k T^2 / sigma^2,
-    so the cells that see the most are scored first and the rest only if that bound could beat
-    the best score found (usually few: most cells see only some of the observed boards).
+    grid_xy (C, 2); penalty (C, N): `visibility_penalty` of observation n's landmark from
+    cell c. Branch and bound: whatever the bias, a cell costs at least
+    sum_n min(penalty, T^2) / sigma^2, so the cells with the smallest bound are scored first
+    and the rest only if their bound could beat the best score found (usually few: most
+    cells see only some of the observed boards).
     """
-    floor = (visible.shape[1] - visible.sum(axis=1)) * (p.threshold_deg / p.sigma_deg) ** 2
-    first = np.flatnonzero(floor == floor.min())
-    bias, cost = _score_cells(grid_xy[first], visible[first], sightings, p)
-    rest = np.flatnonzero((floor > floor.min()) & (floor < cost.min()))
+    t2 = p.threshold_deg**2
+    floor = np.minimum(penalty, t2).sum(axis=1) / p.sigma_deg**2
+    first = np.flatnonzero(floor <= floor.min() + 0.5 * t2 / p.sigma_deg**2)
+    bias, cost = _score_cells(grid_xy[first], penalty[first], sightings, p)
+    rest = np.flatnonzero((floor > floor.min() + 0.5 * t2 / p.sigma_deg**2) & (floor < cost.min()))
     if len(rest):
-        more_bias, more_cost = _score_cells(grid_xy[rest], visible[rest], sightings, p)
+        more_bias, more_cost = _score_cells(grid_xy[rest], penalty[rest], sightings, p)
         first = np.concatenate([first, rest])
         bias, cost = np.concatenate([bias, more_bias]), np.concatenate([cost, more_cost])
     best = int(np.argmin(cost))
     cell, b = int(first[best]), float(bias[best])
     residual = wrap_deg(sightings.bearing_deg - bearings_deg(grid_xy[cell], sightings.xy) - b)
-    inlier = visible[cell] & (residual**2 <= p.threshold_deg**2)
+    inlier = residual**2 + penalty[cell] <= t2
     return Hypothesis(cell, np.array(grid_xy[cell], float), b, inlier, float(cost[best]))
 
 
-def _score_cells(grid_xy, visible, sightings: Sightings, p: RobustParams):
+def _score_cells(grid_xy, penalty, sightings: Sightings, p: RobustParams):
     """(bias (M,), cost (M,)): each cell's best candidate bias, then its inliers' MAP bias.
 
     Float32 is ample for ranking hypotheses (the refinement works in float64) and is faster.
@@ -140,22 +152,23 @@ def _score_cells(grid_xy, visible, sightings: Sightings, p: RobustParams):
     residual = wrap_deg(sightings.bearing_deg.astype(np.float32) - predicted).astype(np.float32)
     t2 = np.float32(p.threshold_deg**2)
     candidates = np.concatenate([residual, np.zeros((len(grid), 1), np.float32)], axis=1)
-    cost = _msac_cost(residual[:, None, :], candidates[:, :, None], visible[:, None, :], p, t2)
+    cost = _msac_cost(residual[:, None, :], candidates[:, :, None], penalty[:, None, :], p, t2)
     rows = np.arange(len(grid))
     best = np.argmin(cost, axis=1)
     bias, cost = candidates[rows, best], cost[rows, best]
     # The inliers' closed-form MAP bias: their mean residual shrunk towards 0 by the prior.
     offset = wrap_deg(residual - bias[:, None])
-    inlier = visible & (offset**2 <= t2)
+    inlier = offset**2 + penalty <= t2
     refined = np.sum(inlier * (bias[:, None] + offset), axis=1) / (inlier.sum(axis=1) + p.shrink)
     refined = wrap_deg(refined).astype(np.float32)
-    refined_cost = _msac_cost(residual, refined[:, None], visible, p, t2)
+    refined_cost = _msac_cost(residual, refined[:, None], penalty, p, t2)
     better = refined_cost < cost
     return np.where(better, refined, bias), np.where(better, refined_cost, cost)
 
 
-def _msac_cost(residual, bias, visible, p: RobustParams, t2) -> np.ndarray:
-    """sum_n min(wrap(r_n - b)^2, T^2) / sigma^2 + b^2 / sigma_b^2 (last axis = observations).
+def _msac_cost(residual, bias, penalty, p: RobustParams, t2) -> np.ndarray:
+    """sum_n min(wrap(r_n - b)^2 + penalty_n, T^2) / sigma^2 + b^2 / sigma_b^2 (last axis =
+    observations).
 
     residual and bias lie in [-180, 180), so |wrap(r - b)| = min(|r - b|, 360 - |r - b|);
     computed in place because for every cell and candidate this is the hot loop.
@@ -164,32 +177,36 @@ def _msac_cost(residual, bias, visible, p: RobustParams, t2) -> np.ndarray:
     np.abs(error, out=error)
     np.minimum(error, 360 - error, out=error)
     np.square(error, out=error)
+    error += penalty  # a landmark the cell cannot see (infinite penalty) becomes an outlier
     np.minimum(error, t2, out=error)
-    np.copyto(error, t2, where=~visible)  # line-of-sight veto: an unseen landmark is an outlier
     bias_term = np.square(np.asarray(bias)[..., 0] / np.float32(p.bias_prior_deg))
     return error.sum(axis=-1) / np.float32(p.sigma_deg**2) + bias_term
 
 
-def dilated_visibility(build, landmarks: np.ndarray, cells: int) -> np.ndarray:
-    """(C, N) visibility of `landmarks` from each cell or any cell within `cells` steps of it.
+def dilated_likelihood(build, landmarks: np.ndarray, cells: int) -> np.ndarray:
+    """(C, N) float32: the largest detection likelihood of each of `landmarks` over the cell
+    and every cell within `cells` steps of it.
 
     A cell centre can be up to half a step from the user; near a doorway or a corner that
     half step decides whether a board is in sight, so the veto uses the neighbourhood.
     """
-    visible = np.asarray(build.grid_visible, bool)[:, landmarks]
-    if cells == 0 or not len(visible):
-        return visible
+    likelihood = build.detection_likelihood(landmarks)
+    if cells == 0 or not len(likelihood):
+        return likelihood
     ij = np.rint((build.grid_xy - build.grid_xy.min(axis=0)) / build.grid_step_m).astype(int)
     ij += cells
-    raster = np.zeros((*(ij.max(axis=0) + 1 + cells), len(landmarks)), bool)
-    raster[ij[:, 0], ij[:, 1]] = visible
+    raster = np.zeros((*(ij.max(axis=0) + 1 + cells), len(landmarks)), np.float32)
+    raster[ij[:, 0], ij[:, 1]] = likelihood
     rows, cols = raster.shape[:2]
     grown = raster.copy()
+    inner = grown[cells:-cells, cells:-cells]
     for di in range(-cells, cells + 1):
         for dj in range(-cells, cells + 1):
-            grown[cells:-cells, cells:-cells] |= raster[
-                cells + di : rows - cells + di, cells + dj : cols - cells + dj
-            ]
+            np.maximum(
+                inner,
+                raster[cells + di : rows - cells + di, cells + dj : cols - cells + dj],
+                out=inner,
+            )
     return grown[ij[:, 0], ij[:, 1]]
 
 
@@ -220,7 +237,9 @@ def jacobian(xy, landmark_xy, p: RobustParams) -> np.ndarray:
 class RobustLocator(Locator):
     name = "robust"
     preference = 10  # the default
-    version = 3  # 3: calibrated covariance, regions, low_confidence; 2: own Cauchy least squares
+    # 4: soft visibility (detection likelihoods); 3: calibrated covariance, regions,
+    # low_confidence; 2: own Cauchy least squares
+    version = 4
     description = "position + one common compass bias: grid MSAC hypotheses, robust refinement"
     uses = ("site", "prior")
     settings = (
@@ -270,19 +289,20 @@ class RobustLocator(Locator):
         p = RobustParams.from_conf(self.conf)
         if not len(build.grid_xy):
             return failure(self.name, "the site build has no accessible grid cell", sightings)
-        visible = dilated_visibility(build, sightings.index, p.dilation_cells)
+        likelihood = dilated_likelihood(build, sightings.index, p.dilation_cells)
         if prior is not None:
             # Cells outside the prior's disk see nothing, so the estimate comes from inside it
             # (or, if nothing inside fits two landmarks, the query is not localized).
             far = np.hypot(*(np.asarray(build.grid_xy, float) - (prior.x, prior.y)).T)
-            visible = visible & (far <= prior.radius_m + build.grid_step_m)[:, None]
-        best = grid_hypothesis(np.asarray(build.grid_xy, float), visible, sightings, p)
+            likelihood[far > prior.radius_m + build.grid_step_m] = 0
+        penalty = visibility_penalty(likelihood, p)
+        best = grid_hypothesis(np.asarray(build.grid_xy, float), penalty, sightings, p)
         if best.inlier.sum() < p.min_inliers:
             return self._too_few_inliers(best, sightings, p)
-        xy, bias, inlier = self._refine_on_floor(site, build, best, visible, sightings, p)
+        xy, bias, inlier = self._refine_on_floor(site, build, best, penalty, sightings, p)
         return self._result(site, xy, bias, inlier, sightings, build, p)
 
-    def _refine_on_floor(self, site, build, best, visible, sightings, p):
+    def _refine_on_floor(self, site, build, best, penalty, sightings, p):
         """Steps 2-3: refine, re-check the inliers, keep the estimate on the floor.
 
         Returns (xy, bias, inliers the estimate was fitted to).
@@ -298,7 +318,7 @@ class RobustLocator(Locator):
                 xy = snapped
             cell = int(np.argmin(np.sum((build.grid_xy - xy) ** 2, axis=1)))
             residual = wrap_deg(sightings.bearing_deg - bearings_deg(xy, sightings.xy) - bias)
-            inlier = visible[cell] & (residual**2 <= p.threshold_deg**2)
+            inlier = residual**2 + penalty[cell] <= p.threshold_deg**2
             fitted = hypothesis.inlier
             if np.array_equal(inlier, fitted) or inlier.sum() < p.min_inliers:
                 break

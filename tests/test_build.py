@@ -9,12 +9,7 @@ from helpers import TINY_SITE, run_cli
 
 from sweeploc_cli.errors import InputError
 from sweeploc_cli.models.site import load_site
-from sweeploc_cli.sitebuild.tables import (
-    DETECTABLE_MAX_VIEW_ANGLE_DEG,
-    DETECTABLE_RANGE_M,
-    build_site,
-    load_site_build,
-)
+from sweeploc_cli.sitebuild.tables import build_site, load_site_build
 
 
 @pytest.fixture
@@ -35,12 +30,16 @@ def test_build_products_are_consistent(site_copy):
     assert np.all(np.diag(build.transition_counts_cw) == 0)
     assert np.array_equal(build.covisible, build.covisible.T)
     assert site.geometry.is_accessible(build.grid_xy).all()
-    # each cell's visibility row is what the per-point query says
+    # each cell's likelihoods are the per-point ones in 1/255, rounded up
+    cells = build.grid_xy[::37]
+    exact = site.geometry.detection_likelihood(cells)
+    stored = build.grid_likelihood[::37].astype(float) / 255
+    assert np.all(stored >= exact - 1e-6) and np.all(stored < exact + 1 / 255 + 1e-6)
+    assert np.array_equal(build.grid_visible[::37], exact > 0)
+    # and every board a person would call in view (30 m, 75 degrees, unoccluded) counts
     for c in range(0, len(build.grid_xy), 37):
-        expected = site.geometry.visible_landmarks(
-            build.grid_xy[c], DETECTABLE_RANGE_M, DETECTABLE_MAX_VIEW_ANGLE_DEG
-        )
-        assert np.flatnonzero(build.grid_visible[c]).tolist() == expected.tolist()
+        in_view = site.geometry.visible_landmarks(build.grid_xy[c])
+        assert build.grid_visible[c, in_view].all()
     a = build.transitions("cw", smoothing=0.1)
     assert np.allclose(a.sum(axis=1), 1.0)
 

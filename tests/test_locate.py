@@ -24,6 +24,7 @@ from sweeploc_cli.geometry.triangulation import (
 )
 from sweeploc_cli.models.site import load_site
 from sweeploc_cli.models.site_build import SiteBuild
+from sweeploc_cli.sitebuild.tables import quantize_likelihood
 from sweeploc_plugins.locate_de import DifferentialEvolutionLocator
 from sweeploc_plugins.locate_ga import GeneticLocator
 from sweeploc_plugins.locate_mean import MeanIntersectionLocator
@@ -44,8 +45,9 @@ SQUARE_BOARDS = (
 )
 
 
-def make_build(site, step_m=0.5) -> SiteBuild:
-    """A SiteBuild by hand: accessible grid, per-cell visibility, co-visibility."""
+def make_build(site, step_m=0.5, soft=True) -> SiteBuild:
+    """A SiteBuild by hand: accessible grid, per-cell visibility, co-visibility; soft: with
+    the detection likelihoods build-site stores (else 1 wherever a board is in view)."""
     geometry = site.geometry
     minx, miny, maxx, maxy = site.accessible_area.bounds
     gx, gy = np.meshgrid(
@@ -57,6 +59,10 @@ def make_build(site, step_m=0.5) -> SiteBuild:
     visible = np.zeros((len(grid), k), bool)
     for c, xy in enumerate(grid):
         visible[c, geometry.visible_landmarks(xy)] = True
+    likelihood = None
+    if soft:
+        likelihood = quantize_likelihood(geometry.detection_likelihood(grid))
+        visible = likelihood > 0
     covisible = (visible.T.astype(int) @ visible.astype(int)) > 0
     return SiteBuild(
         site=site,
@@ -69,6 +75,7 @@ def make_build(site, step_m=0.5) -> SiteBuild:
         grid_visible=visible,
         grid_step_m=step_m,
         sweeps=0,
+        grid_likelihood=likelihood,
     )
 
 
@@ -287,12 +294,15 @@ def test_robust_fails_without_two_consistent_landmarks(tiny):
 
 
 def test_robust_beats_ga_by_30_percent(square):
-    """A sweep sees the nearest boards in sight; the compass has a bias and noise (as in sim)."""
+    """A sweep sees the nearest boards in sight; the compass has a bias and noise (as in sim).
+
+    48 sweeps: with 24, one sweep with poor geometry decided the ratio (0.67 with hard
+    visibility, 0.71 with soft; 0.63 for both over 96)."""
     site, build = square
     rng = np.random.default_rng(20)
     robust, ga = RobustLocator(), GeneticLocator()
     errors = {"robust": [], "ga": []}
-    for _ in range(24):
+    for _ in range(48):
         truth = rng.uniform(1.0, 19.0, 2)
         seen = site.geometry.visible_landmarks(truth)
         nearest = seen[np.argsort(np.hypot(*(build.landmark_xy[seen] - truth).T))][:5]
@@ -491,3 +501,19 @@ def test_the_floor_cuts_the_stated_uncertainty(tiny):
     small = np.diag([0.01, 0.01])
     assert floor_cut_covariance(site, [3.0, 7.0], small) == pytest.approx(small, abs=0.002)
     assert np.array_equal(floor_cut_covariance(site, [6.0, 5.0], wide), cut)  # seeded
+
+
+def test_robust_keeps_boards_seen_at_grazing_angles(square):
+    """0.6 m from the south wall, its two boards are seen 81 and 83 degrees off their normals
+    (issue 17). A hard cut-off makes one an outlier and moves the fix; the detection
+    likelihood (0.40 and 0.28 here) only costs them a little."""
+    site, soft = square
+    truth = np.array([10.0, 0.6])
+    likelihood = site.geometry.detection_likelihood(truth[None])[0]
+    assert 0.2 < likelihood[1] < likelihood[0] < 0.5 and likelihood[2:].min() == 1.0
+    observations = observe(soft, truth, ["b0", "b1", "b7", "b2"], bias=5.0)
+    result = RobustLocator().locate(site, soft, observations)
+    assert all(lm["inlier"] for lm in result["landmarks"])
+    assert error_m(result, truth) < 0.05
+    hard = RobustLocator().locate(site, make_build(site, soft=False), observations)
+    assert not all(lm["inlier"] for lm in hard["landmarks"]) and error_m(hard, truth) > 0.2

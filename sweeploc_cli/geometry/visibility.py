@@ -21,6 +21,20 @@ DEFAULT_MAX_VIEW_ANGLE_DEG = 75.0
 # A board hangs on a wall: test sight to a point just in front of it, not inside the wall.
 BOARD_STANDOFF_M = 0.05
 
+# How likely a detector is to report a board it has a line of sight to (`detection_likelihood`,
+# issue 17). Real signs are read at grazing angles and far away, only less often, so this
+# falls off smoothly instead of stopping at a cut-off: the projected width goes as cos(angle),
+# so full up to FULL_VIEW_ANGLE_DEG and zero only edge-on; full up to FULL_RANGE_M and zero
+# at ZERO_RANGE_M (a 0.6 m board is ~9 px tall at 50 m in an 800x600 sweep).
+FULL_VIEW_ANGLE_DEG = 70.0
+FULL_RANGE_M = 30.0
+ZERO_RANGE_M = 60.0
+# Sight lines go to the board's centre and to points this far out towards each edge (as a
+# fraction of the half width): the share that is clear is how much of the board can be seen.
+SIGHT_LINE_SPREAD = 0.8
+# Below this a board counts as not seen at all: the build's table stores likelihoods in 1/255.
+MIN_LIKELIHOOD = 1 / 255
+
 
 class SiteGeometry:
     def __init__(self, site: Site):
@@ -36,6 +50,13 @@ class SiteGeometry:
             -1, 2
         )
         self.board_points = self.landmark_xy + BOARD_STANDOFF_M * self.landmark_facing
+        tangent = np.stack([self.landmark_facing[:, 1], -self.landmark_facing[:, 0]], axis=1)
+        half_width = np.array([lm.width_m for lm in site.landmarks], float) / 2
+        spread = (SIGHT_LINE_SPREAD * half_width)[:, None] * tangent
+        # (3, K, 2): the board's left, centre and right sight-line targets
+        self.board_sight_points = np.stack(
+            [self.board_points - spread, self.board_points, self.board_points + spread]
+        )
 
     def is_accessible(self, xy: ArrayLike) -> np.ndarray | bool:
         """True where a person can stand (inside the boundary, outside every obstacle)."""
@@ -117,6 +138,43 @@ class SiteGeometry:
                 progress(len(chunk))
         return result
 
+    def detection_likelihood(
+        self,
+        points: ArrayLike,
+        batch: int = 20000,
+        progress: Callable[[int], None] | None = None,
+    ) -> np.ndarray:
+        """(P, K) float32 in [0, 1]: how likely a detector at point p is to report landmark k.
+
+        The product of three factors: the view angle off the board's normal (`angle_factor`),
+        the range (`range_factor`) and the share of the board's three sight lines (left edge,
+        centre, right edge) that no wall or obstacle blocks. Zero behind the board, beyond
+        ZERO_RANGE_M or with every sight line blocked. The build tabulates it on the grid; the
+        HMM's simulated sweeps draw what they see from it and locate=robust weighs positions
+        by it, so both treat a grazing or half-hidden board the same way.
+        """
+        points = np.asarray(points, float).reshape(-1, 2)
+        result = np.zeros((len(points), len(self.landmark_xy)), np.float32)
+        rows_per_batch = max(1, batch // max(1, len(self.landmark_xy)))
+        for start in range(0, len(points), rows_per_batch):
+            chunk = points[start : start + rows_per_batch]
+            to_viewer = chunk[:, None, :] - self.landmark_xy[None, :, :]
+            distance = np.linalg.norm(to_viewer, axis=-1)
+            cos_angle = np.einsum("pkd,kd->pk", to_viewer, self.landmark_facing) / np.maximum(
+                distance, 1e-9
+            )
+            prior = angle_factor(cos_angle) * range_factor(distance) * (distance > 0.1)
+            p_idx, k_idx = np.nonzero(prior >= MIN_LIKELIHOOD)
+            if len(p_idx):
+                clear = np.zeros(len(p_idx))
+                for targets in self.board_sight_points:
+                    clear += np.atleast_1d(self.line_of_sight(chunk[p_idx], targets[k_idx]))
+                likelihood = prior[p_idx, k_idx] * clear / 3
+                result[start + p_idx, k_idx] = np.where(likelihood >= MIN_LIKELIHOOD, likelihood, 0)
+            if progress is not None:
+                progress(len(chunk))
+        return result
+
     def random_accessible_points(
         self, rng: np.random.Generator, n: int, margin_m: float = 0.5
     ) -> np.ndarray:
@@ -132,3 +190,21 @@ class SiteGeometry:
             keep = shapely.contains_xy(area, batch[:, 0], batch[:, 1])
             points.extend(batch[keep])
         return np.array(points[:n])
+
+
+def smoothstep(x: ArrayLike) -> np.ndarray:
+    """0 below 0, 1 above 1, 3x^2 - 2x^3 between: a ramp with flat ends."""
+    t = np.clip(np.asarray(x, float), 0.0, 1.0)
+    return t * t * (3 - 2 * t)
+
+
+def angle_factor(cos_angle: ArrayLike) -> np.ndarray:
+    """1 up to FULL_VIEW_ANGLE_DEG off the board's normal, 0 edge-on and behind (0.51 at 80
+    degrees, 0.22 at 84): the board's projected width goes as the cosine."""
+    return smoothstep(np.asarray(cos_angle, float) / np.cos(np.radians(FULL_VIEW_ANGLE_DEG)))
+
+
+def range_factor(distance_m: ArrayLike) -> np.ndarray:
+    """1 up to FULL_RANGE_M, 0 from ZERO_RANGE_M on (0.26 at 50 m)."""
+    d = np.asarray(distance_m, float)
+    return smoothstep((ZERO_RANGE_M - d) / (ZERO_RANGE_M - FULL_RANGE_M))

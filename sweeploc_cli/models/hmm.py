@@ -19,8 +19,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sweeploc_cli.geometry.visibility import DEFAULT_MAX_VIEW_ANGLE_DEG, DEFAULT_RANGE_M
-
 log = logging.getLogger(__name__)
 
 DIRECTIONS = ("cw", "ccw")
@@ -39,15 +37,15 @@ def simulate_sweep_counts(
     progress: Callable[[int], None] | None = None,
     batch: int = DEFAULT_BATCH,
     direction: str = "cw",
-    max_range_m: float = DEFAULT_RANGE_M,
-    max_view_angle_deg: float = DEFAULT_MAX_VIEW_ANGLE_DEG,
 ) -> np.ndarray:
     """(K, K) int64 counts phi[i, j]: landmark j came right after landmark i in a simulated sweep.
 
-    Each sweep stands at a uniform accessible point, starts at a landmark drawn uniformly from
-    the visible ones (the reference, at distance d_hat), keeps every other visible landmark i
-    with probability xi_i = min(1, d_hat / d_i) (eq. 12), and orders the kept ones by their
-    clockwise rotation from the reference.
+    Each sweep stands at a uniform accessible point and sees each landmark with its detection
+    likelihood from there (geometry.detection_likelihood: view angle, range, the share of the
+    board in sight; the paper used a hard line-of-sight test). It starts at a landmark drawn
+    uniformly from the seen ones (the reference, at distance d_hat), keeps every other seen
+    landmark i with probability xi_i = min(1, d_hat / d_i) (eq. 12), and orders the kept ones
+    by their clockwise rotation from the reference.
 
     direction="ccw" walks the very same sweeps backwards (same random draws, sorted by
     decreasing clockwise angle, so the reference comes last): the time reversal that paper
@@ -66,11 +64,12 @@ def simulate_sweep_counts(
     if n_sweeps == 0 or k == 0:
         return counts.reshape(k, k)
 
-    # Every random number is drawn up front (8 * n_sweeps * K bytes, 7 MB for the food plaza's
+    # Every random number is drawn up front (12 * n_sweeps * K bytes, 11 MB for the food plaza's
     # 16,000 x 55), so the counts depend on the seed only, not on the batch size.
     points = geometry.random_accessible_points(rng, n_sweeps, margin_m=SWEEP_MARGIN_M)
     reference_draw = rng.random(n_sweeps)
     keep_draw = rng.random((n_sweeps, k))
+    seen_draw = rng.random((n_sweeps, k)).astype(np.float32)
     empty = 0
     for start in range(0, n_sweeps, batch):
         part = slice(start, start + batch)
@@ -79,9 +78,8 @@ def simulate_sweep_counts(
             points[part],
             reference_draw[part],
             keep_draw[part],
+            seen_draw[part],
             direction,
-            max_range_m,
-            max_view_angle_deg,
         )
         counts += np.bincount(earlier * k + later, minlength=k * k)
         empty += n_empty
@@ -92,18 +90,16 @@ def simulate_sweep_counts(
     return counts.reshape(k, k)
 
 
-def _sweep_transitions(
-    geometry, points, reference_draw, keep_draw, direction, max_range_m, max_view_angle_deg
-):
+def _sweep_transitions(geometry, points, reference_draw, keep_draw, seen_draw, direction):
     """(earlier, later, n_empty): the consecutive landmark pairs of one sweep per point.
 
-    reference_draw (P,) and keep_draw (P, K) are uniform [0, 1) numbers for the reference
-    choice and the xi thinning.
+    reference_draw (P,), keep_draw (P, K) and seen_draw (P, K) are uniform [0, 1) numbers for
+    the reference choice, the xi thinning and which landmarks the sweep sees.
     """
     n_points = len(points)
     offset = geometry.landmark_xy[None, :, :] - points[:, None, :]  # viewer -> landmark
     distance = np.linalg.norm(offset, axis=-1)
-    visible = geometry.visibility_matrix(points, max_range_m, max_view_angle_deg)
+    visible = seen_draw < geometry.detection_likelihood(points)
     n_visible = visible.sum(axis=1)
 
     # The reference: uniform among the visible landmarks (points seeing none get no sweep).

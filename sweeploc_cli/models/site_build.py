@@ -7,7 +7,9 @@
 - covisible (K, K) bool: some accessible cell sees both landmarks (the paper's "in
   line-of-sight of each other", eq. 27);
 - grid_xy (C, 2): centres of accessible cells, grid_step_m apart;
-- grid_visible (C, K) bool: landmark k is visible from cell c (range, facing, occlusion).
+- grid_likelihood (C, K) uint8: how likely a detector in cell c is to report landmark k, in
+  1/255 (geometry.visibility.detection_likelihood: view angle, range, the share of the board
+  in sight); grid_visible (C, K) bool: that likelihood is not 0.
 """
 
 from __future__ import annotations
@@ -33,6 +35,18 @@ class SiteBuild:
     params: dict | None = None  # the build parameters (seed, grid step, ...) from build.json
     folder: Path | None = None  # where the build lives (None for an unsaved build)
     detectors: dict | None = None  # family -> detector_build.DetectorInfo of the built detectors
+    grid_likelihood: np.ndarray | None = None  # (C, K) uint8; None: 1 wherever grid_visible
+
+    def likelihood_table(self) -> np.ndarray:
+        """(C, K) uint8 detection likelihoods in 1/255."""
+        if self.grid_likelihood is not None:
+            return self.grid_likelihood
+        return np.where(np.asarray(self.grid_visible, bool), np.uint8(255), np.uint8(0))
+
+    def detection_likelihood(self, landmarks: np.ndarray) -> np.ndarray:
+        """(C, N) float32 in [0, 1]: the likelihood of each of `landmarks` (indices) per cell."""
+        table = self.likelihood_table()[:, np.asarray(landmarks, int)]
+        return table.astype(np.float32) / np.float32(255)
 
     def digest(self) -> str:
         """What stages reading the build key their cache on: site content and build parameters."""

@@ -32,13 +32,10 @@ log = logging.getLogger(__name__)
 
 SCHEMA = "sweeploc.site_build"
 SCHEMA_VERSION = 1
-BUILD_VERSION = 2  # bump when the products change for the same site and parameters
-# How far and how obliquely a board can still be detected in an 800x600 sweep: a 0.6 m tall
-# board is ~12 px tall at 35 m, a 0.85 m one at 50 m. Wider than the 30 m / 75 degrees a
-# person would call "in view", because both uses below must not rule out what a detector
-# reports: the HMM would relabel a real far detection, and locate would veto it.
-DETECTABLE_RANGE_M = 50.0
-DETECTABLE_MAX_VIEW_ANGLE_DEG = 80.0
+# Bump when the products change for the same site and parameters. 3: the visibility table
+# holds detection likelihoods (geometry.visibility.detection_likelihood), not a hard cut-off
+# at 50 m and 80 degrees, and the simulated sweeps draw what they see from them (issue 17).
+BUILD_VERSION = 3
 DEFAULT_SWEEPS = 16_000  # N_s of the paper (Table 4)
 DEFAULT_GRID_STEP_M = 0.5
 DEFAULT_SEED = 0
@@ -98,20 +95,12 @@ def compute_site_build(
     if not len(grid):
         raise InputError(f"{site.name}: no accessible cell of {grid_step_m} m")
     report = _reporter(progress, "visibility grid", len(grid))
-    visible = geometry.visibility_matrix(
-        grid, DETECTABLE_RANGE_M, DETECTABLE_MAX_VIEW_ANGLE_DEG, progress=report
-    )
+    likelihood = quantize_likelihood(geometry.detection_likelihood(grid, progress=report))
+    visible = likelihood > 0
     covisible = covisibility(visible)
     rng = np.random.default_rng(seed)
     report = _reporter(progress, "simulated sweeps", sweeps)
-    counts = simulate_sweep_counts(
-        geometry,
-        sweeps,
-        rng,
-        progress=report,
-        max_range_m=DETECTABLE_RANGE_M,
-        max_view_angle_deg=DETECTABLE_MAX_VIEW_ANGLE_DEG,
-    )
+    counts = simulate_sweep_counts(geometry, sweeps, rng, progress=report)
     return SiteBuild(
         site=site,
         site_hash=site_content_hash(site),
@@ -124,7 +113,13 @@ def compute_site_build(
         grid_step_m=float(grid_step_m),
         sweeps=int(sweeps),
         params=build_params(sweeps, grid_step_m, seed),
+        grid_likelihood=likelihood,
     )
+
+
+def quantize_likelihood(likelihood: np.ndarray) -> np.ndarray:
+    """(C, K) uint8 in 1/255 steps, rounded up so that no board that can be seen reads 0."""
+    return np.ceil(np.clip(likelihood, 0.0, 1.0) * 255 - 1e-6).astype(np.uint8)
 
 
 def covisibility(visible: np.ndarray, rows_per_block: int = 65_536) -> np.ndarray:
@@ -180,7 +175,7 @@ def site_build_fields(build: SiteBuild, params: dict, elapsed_s: float) -> Fill:
             folder / "visibility.npz",
             {
                 "grid_xy": build.grid_xy,
-                "grid_visible": build.grid_visible,
+                "grid_likelihood": build.likelihood_table(),
                 "covisible": build.covisible,
             },
         )
@@ -234,7 +229,7 @@ def load_site_build(site: Site, folders: list[Path] | None = None) -> SiteBuild:
         with np.load(folder / "transitions.npz", allow_pickle=False) as t:
             counts = t["counts_cw"]
         with np.load(folder / "visibility.npz", allow_pickle=False) as v:
-            grid_xy, grid_visible, covisible = v["grid_xy"], v["grid_visible"], v["covisible"]
+            grid_xy, likelihood, covisible = v["grid_xy"], v["grid_likelihood"], v["covisible"]
     except (OSError, KeyError, ValueError) as exc:
         raise InputError(f"site build in {folder} is damaged ({exc}); rebuild it") from None
     if manifest["landmark_ids"] != [lm.id for lm in site.landmarks]:
@@ -247,7 +242,8 @@ def load_site_build(site: Site, folders: list[Path] | None = None) -> SiteBuild:
         transition_counts_cw=counts,
         covisible=covisible,
         grid_xy=grid_xy,
-        grid_visible=grid_visible,
+        grid_visible=likelihood > 0,
+        grid_likelihood=likelihood,
         grid_step_m=float(manifest["params"]["grid_step_m"]),
         sweeps=int(manifest["params"]["sweeps"]),
         params=dict(manifest["params"]),

@@ -488,6 +488,22 @@ def test_a_fix_on_two_landmarks_or_with_a_wide_region_is_marked_low_confidence(t
     assert failed["low_confidence"] is None and failed["low_confidence_reason"] is None
 
 
+def test_a_fix_on_three_landmarks_and_a_fitted_bias_is_marked_low_confidence(tiny):
+    """Three bearings fix x, y and the compass bias exactly, so nothing checks them (issue 17:
+    such fixes had median errors of 8-20 m); without a fitted bias three do cross-check."""
+    from sweeploc_cli.stagekit.location_record import regions, with_confidence
+
+    site, build = tiny
+    truth = np.array([2.5, 3.0])
+    three = RobustLocator().locate(site, build, observe(build, truth, ["north", "east", "south"]))
+    assert three["compass_bias_deg"] is not None
+    assert three["low_confidence"] is True and "three landmarks" in three["low_confidence_reason"]
+    tight = {"success": True, "landmarks": [{"id": "a", "inlier": True}] * 3,
+             "covariance_m2": [[0.2, 0.0], [0.0, 0.1]], "regions": regions(6.0)}  # fmt: skip
+    assert with_confidence(tight)["low_confidence"] is False
+    assert with_confidence({**tight, "compass_bias_deg": 1.5})["low_confidence"] is True
+
+
 def test_the_floor_cuts_the_stated_uncertainty(tiny):
     """A Gaussian wider than the room: the part beyond the walls is dropped, so what the fix
     states shrinks to what the floor allows (the tiny site is 12 x 10 m)."""

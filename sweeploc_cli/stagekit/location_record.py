@@ -180,7 +180,8 @@ LOW_CONFIDENCE_REACH_M = 5.0
 
 def with_confidence(location: dict) -> dict:
     """location.json's dict with `low_confidence` and its reason: a fix that rests on two
-    landmarks only (nothing cross-checks them), that states no uncertainty, or whose 95%
+    landmarks only (nothing cross-checks them), on three when it also fitted a compass bias
+    (three bearings fix x, y and the bias exactly), that states no uncertainty, or whose 95%
     region reaches farther than LOW_CONFIDENCE_REACH_M (None for a failed localization)."""
     reason = None
     if location.get("success"):
@@ -192,6 +193,12 @@ def with_confidence(location: dict) -> dict:
             reach = math.sqrt(max(float(np.linalg.eigvalsh(np.asarray(cov, float)).max()), 0) * d2)
         if inliers <= 2:
             reason = "it rests on two landmarks only: nothing cross-checks them"
+        elif inliers == 3 and location.get("compass_bias_deg") is not None:
+            # On the tuning and test sets of issue 17 such fixes had median errors of 8-20 m.
+            reason = (
+                "it rests on three landmarks, whose bearings a position and a compass bias "
+                "always fit: nothing cross-checks them"
+            )
         elif reach is None:
             reason = "it states no uncertainty"
         elif reach > LOW_CONFIDENCE_REACH_M:

@@ -59,6 +59,7 @@ from sweeploc_cli.stagekit.sightings import Sightings
 log = logging.getLogger(__name__)
 
 REFINE_ROUNDS = 3  # refine, re-check inliers, refine again while the inlier set changes
+BOUND_CHUNK = 2048  # cells scored at a time once the branch and bound passes the first set
 
 
 @dataclass(frozen=True)
@@ -107,12 +108,13 @@ class Hypothesis:
     cost: float
 
 
-def visibility_penalty(likelihood: np.ndarray, p: RobustParams) -> np.ndarray:
-    """(C, N) float32 -2 sigma^2 ln v in deg^2, the MSAC cost a landmark of detection
-    likelihood v adds before the cap T^2; infinite where v = 0 (always an outlier there)."""
+def visibility_penalty(likelihood_255: np.ndarray, p: RobustParams) -> np.ndarray:
+    """(C, N) float32 -2 sigma^2 ln v in deg^2 for likelihoods v stored in 1/255 (uint8): the
+    MSAC cost a landmark adds before the cap T^2; infinite where v = 0 (always an outlier).
+    A 256-entry table, looked up: cheaper than a logarithm per cell and landmark."""
     with np.errstate(divide="ignore"):
-        penalty = np.float32(-2 * p.sigma_deg**2) * np.log(likelihood.astype(np.float32))
-    return penalty.astype(np.float32)
+        table = (-2 * p.sigma_deg**2 * np.log(np.arange(256) / 255)).astype(np.float32)
+    return table[likelihood_255]
 
 
 def grid_hypothesis(
@@ -130,11 +132,21 @@ def grid_hypothesis(
     floor = np.minimum(penalty, t2).sum(axis=1) / p.sigma_deg**2
     first = np.flatnonzero(floor <= floor.min() + 0.5 * t2 / p.sigma_deg**2)
     bias, cost = _score_cells(grid_xy[first], penalty[first], sightings, p)
-    rest = np.flatnonzero((floor > floor.min() + 0.5 * t2 / p.sigma_deg**2) & (floor < cost.min()))
-    if len(rest):
-        more_bias, more_cost = _score_cells(grid_xy[rest], penalty[rest], sightings, p)
-        first = np.concatenate([first, rest])
-        bias, cost = np.concatenate([bias, more_bias]), np.concatenate([cost, more_cost])
+    scored, biases, costs = [first], [bias], [cost]
+    best_cost = float(cost.min())
+    rest = np.flatnonzero((floor > floor.min() + 0.5 * t2 / p.sigma_deg**2) & (floor < best_cost))
+    # The rest by their bound, a chunk at a time: each chunk's best tightens the cut-off.
+    for start in range(0, len(rest), BOUND_CHUNK):
+        if start == 0:
+            rest = rest[np.argsort(floor[rest], kind="stable")]
+        chunk = rest[start : start + BOUND_CHUNK]
+        chunk = chunk[floor[chunk] < best_cost]
+        if not len(chunk):
+            break
+        bias, cost = _score_cells(grid_xy[chunk], penalty[chunk], sightings, p)
+        scored.append(chunk), biases.append(bias), costs.append(cost)
+        best_cost = min(best_cost, float(cost.min()))
+    first, bias, cost = np.concatenate(scored), np.concatenate(biases), np.concatenate(costs)
     best = int(np.argmin(cost))
     cell, b = int(first[best]), float(bias[best])
     residual = wrap_deg(sightings.bearing_deg - bearings_deg(grid_xy[cell], sightings.xy) - b)
@@ -184,18 +196,17 @@ def _msac_cost(residual, bias, penalty, p: RobustParams, t2) -> np.ndarray:
 
 
 def dilated_likelihood(build, landmarks: np.ndarray, cells: int) -> np.ndarray:
-    """(C, N) float32: the largest detection likelihood of each of `landmarks` over the cell
-    and every cell within `cells` steps of it.
+    """(C, N) uint8 in 1/255: the largest detection likelihood of each of `landmarks` over
+    the cell and every cell within `cells` steps of it.
 
     A cell centre can be up to half a step from the user; near a doorway or a corner that
     half step decides whether a board is in sight, so the veto uses the neighbourhood.
     """
-    likelihood = build.detection_likelihood(landmarks)
+    likelihood = build.likelihood_table()[:, np.asarray(landmarks, int)]
     if cells == 0 or not len(likelihood):
         return likelihood
-    ij = np.rint((build.grid_xy - build.grid_xy.min(axis=0)) / build.grid_step_m).astype(int)
-    ij += cells
-    raster = np.zeros((*(ij.max(axis=0) + 1 + cells), len(landmarks)), np.float32)
+    ij = build.grid_raster_index + cells
+    raster = np.zeros((*(ij.max(axis=0) + 1 + cells), len(landmarks)), np.uint8)
     raster[ij[:, 0], ij[:, 1]] = likelihood
     rows, cols = raster.shape[:2]
     grown = raster.copy()

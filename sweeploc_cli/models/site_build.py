@@ -15,6 +15,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -42,6 +43,12 @@ class SiteBuild:
         if self.grid_likelihood is not None:
             return self.grid_likelihood
         return np.where(np.asarray(self.grid_visible, bool), np.uint8(255), np.uint8(0))
+
+    @cached_property
+    def grid_raster_index(self) -> np.ndarray:
+        """(C, 2) int: each cell's row and column in a raster of the grid's bounding box."""
+        corner = self.grid_xy.min(axis=0)
+        return np.rint((self.grid_xy - corner) / self.grid_step_m).astype(np.int64)
 
     def detection_likelihood(self, landmarks: np.ndarray) -> np.ndarray:
         """(C, N) float32 in [0, 1]: the likelihood of each of `landmarks` (indices) per cell."""

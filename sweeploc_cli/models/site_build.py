@@ -50,11 +50,6 @@ class SiteBuild:
         corner = self.grid_xy.min(axis=0)
         return np.rint((self.grid_xy - corner) / self.grid_step_m).astype(np.int64)
 
-    def detection_likelihood(self, landmarks: np.ndarray) -> np.ndarray:
-        """(C, N) float32 in [0, 1]: the likelihood of each of `landmarks` (indices) per cell."""
-        table = self.likelihood_table()[:, np.asarray(landmarks, int)]
-        return table.astype(np.float32) / np.float32(255)
-
     def digest(self) -> str:
         """What stages reading the build key their cache on: site content and build parameters."""
         import json

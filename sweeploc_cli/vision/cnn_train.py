@@ -18,6 +18,7 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
+from sweeploc_cli.core.prefetch import prefetched
 from sweeploc_cli.geometry.boxes import iou_matrix
 from sweeploc_cli.vision.cnn_augment import (
     NO_AUGMENTATION,
@@ -185,22 +186,15 @@ def train_locator(data: TrainImages, params: dict, progress) -> tuple[BoardLocat
     advance = progress.task("cnn board locator", epochs)
     losses = []
     model.train()
+    batches = prefetched(
+        _locator_batches(data, rng, config, canvas, scales, px_per_reference, out_hw, batch)
+    )
     for epoch in range(epochs):
         epoch_loss = 0.0
         for _ in range(steps):
-            images, targets = [], [[], [], [], []]
-            for _ in range(batch):
-                image, boxes, ignored = locator_sample(
-                    data.locator, data.locator_boxes, rng, config, canvas, scales,
-                    px_per_reference,
-                )  # fmt: skip
-                images.append(image)
-                for store, value in zip(
-                    targets, locator_targets(boxes, ignored, out_hw), strict=True
-                ):
-                    store.append(value)
-            heat, dist, weight, mask = (torch.from_numpy(np.stack(t)).to(device) for t in targets)
-            output = model(to_tensor(np.stack(images)).to(device))
+            images, targets = next(batches)
+            heat, dist, weight, mask = (torch.from_numpy(t).to(device) for t in targets)
+            output = model(to_tensor(images).to(device))
             loss = locator_loss(output, heat, dist, weight, mask)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
@@ -209,8 +203,23 @@ def train_locator(data: TrainImages, params: dict, progress) -> tuple[BoardLocat
             epoch_loss += float(loss.detach()) / steps
         losses.append(epoch_loss)
         advance(1, info=f"epoch {epoch + 1}/{epochs} loss {epoch_loss:.3f}")
+    batches.close()
     model.cpu().eval()
     return model, {"locator_loss": [round(v, 4) for v in losses]}
+
+
+def _locator_batches(data, rng, config, canvas, scales, px_per_reference, out_hw, batch):
+    """Training mosaics and their targets, batch after batch, for as long as asked."""
+    while True:
+        images, targets = [], [[], [], [], []]
+        for _ in range(batch):
+            image, boxes, ignored = locator_sample(
+                data.locator, data.locator_boxes, rng, config, canvas, scales, px_per_reference
+            )
+            images.append(image)
+            for store, value in zip(targets, locator_targets(boxes, ignored, out_hw), strict=True):
+                store.append(value)
+        yield np.stack(images), [np.stack(t) for t in targets]
 
 
 def locate(
@@ -324,16 +333,15 @@ def train_classifier(
     advance = progress.task("cnn landmark classifier", epochs)
     losses, accuracies = [], []
     model.train()
+    batches = prefetched(
+        _classifier_batches(data, negatives, rng, config, params, num_landmarks, batch)
+    )
     for epoch in range(epochs):
-        items = _samples(data, negatives, rng, params["background_share"])
         total, correct, seen = 0.0, 0, 0
-        for start in range(0, len(items), batch):
-            rendered = [
-                _render(data, item, rng, config, params, num_landmarks)
-                for item in items[start : start + batch]
-            ]
-            crops = to_tensor(np.stack([r[0] for r in rendered])).to(device)
-            labels = torch.tensor([r[1] for r in rendered], device=device)
+        for _ in range(steps):
+            crop_batch, label_batch = next(batches)
+            crops = to_tensor(crop_batch).to(device)
+            labels = torch.from_numpy(label_batch).to(device)
             logits = model(crops)
             loss = F.cross_entropy(logits, labels, label_smoothing=params["label_smoothing"])
             optimizer.zero_grad(set_to_none=True)
@@ -346,11 +354,24 @@ def train_classifier(
         losses.append(total / seen)
         accuracies.append(correct / seen)
         advance(1, info=f"epoch {epoch + 1}/{epochs} loss {losses[-1]:.3f}")
+    batches.close()
     model.cpu().eval()
     return model, {
         "classifier_loss": [round(v, 4) for v in losses],
         "classifier_train_accuracy": round(accuracies[-1], 4) if accuracies else None,
     }
+
+
+def _classifier_batches(data, negatives, rng, config, params, num_landmarks, batch):
+    """(crops, labels) batch after batch: each epoch's shuffled samples, then the next's."""
+    while True:
+        items = _samples(data, negatives, rng, params["background_share"])
+        for start in range(0, len(items), batch):
+            rendered = [
+                _render(data, item, rng, config, params, num_landmarks)
+                for item in items[start : start + batch]
+            ]
+            yield np.stack([r[0] for r in rendered]), np.array([r[1] for r in rendered], np.int64)
 
 
 def held_out_accuracy(model: CropClassifier, data: TrainImages, params: dict) -> float | None:

@@ -6,13 +6,20 @@ Trains the board locator (one epoch of 50 steps) and the crop classifier (two ep
 site's built survey, with the batches drawn ahead (`core/prefetch.py`, as build-site does)
 and in the same thread (as before), alternating, and prints each way's seconds and the
 ratio. Both ways give the same losses, which is checked.
+
+It trains as build-site does: OpenMP's idle threads wait passively (set before torch loads).
+With spinning waits, torch's idle threads hold both cores and the drawing thread gains
+nothing (a first version of this benchmark measured 1.03x that way).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from pathlib import Path
+
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # as sitebuild/detectors.build_detector
 
 
 def main() -> None:

@@ -124,11 +124,7 @@ class SiteGeometry:
         rows_per_batch = max(1, batch // max(1, len(self.landmark_xy)))
         for start in range(0, len(points), rows_per_batch):
             chunk = points[start : start + rows_per_batch]
-            to_viewer = chunk[:, None, :] - self.landmark_xy[None, :, :]
-            distance = np.linalg.norm(to_viewer, axis=-1)
-            cos_angle = np.einsum("pkd,kd->pk", to_viewer, self.landmark_facing) / np.maximum(
-                distance, 1e-9
-            )
+            distance, cos_angle = self._distance_and_facing(chunk)
             candidate = (distance <= max_range_m) & (distance > 0.1) & (cos_angle >= cos_min)
             p_idx, k_idx = np.nonzero(candidate)
             if len(p_idx):
@@ -158,11 +154,7 @@ class SiteGeometry:
         rows_per_batch = max(1, batch // max(1, len(self.landmark_xy)))
         for start in range(0, len(points), rows_per_batch):
             chunk = points[start : start + rows_per_batch]
-            to_viewer = chunk[:, None, :] - self.landmark_xy[None, :, :]
-            distance = np.linalg.norm(to_viewer, axis=-1)
-            cos_angle = np.einsum("pkd,kd->pk", to_viewer, self.landmark_facing) / np.maximum(
-                distance, 1e-9
-            )
+            distance, cos_angle = self._distance_and_facing(chunk)
             prior = angle_factor(cos_angle) * range_factor(distance) * (distance > 0.1)
             p_idx, k_idx = np.nonzero(prior >= MIN_LIKELIHOOD)
             if len(p_idx):
@@ -174,6 +166,16 @@ class SiteGeometry:
             if progress is not None:
                 progress(len(chunk))
         return result
+
+    def _distance_and_facing(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(P, K) distances from each point to each board, and the cosine of the angle
+        between the board's normal and the direction to the point."""
+        to_viewer = points[:, None, :] - self.landmark_xy[None, :, :]
+        distance = np.linalg.norm(to_viewer, axis=-1)
+        cos_angle = np.einsum("pkd,kd->pk", to_viewer, self.landmark_facing) / np.maximum(
+            distance, 1e-9
+        )
+        return distance, cos_angle
 
     def random_accessible_points(
         self, rng: np.random.Generator, n: int, margin_m: float = 0.5

@@ -22,7 +22,12 @@ from sweeploc_cli.models.hmm import (
     log_emission,
     viterbi,
 )
-from sweeploc_cli.stagekit.filter_input import landmark_sequence, read_identify, resolve_direction
+from sweeploc_cli.stagekit.filter_input import (
+    eta_in_build_order,
+    landmark_sequence,
+    read_identify,
+    resolve_direction,
+)
 
 log = logging.getLogger(__name__)
 
@@ -76,7 +81,7 @@ class HmmFilter(Stage):
         k = len(build.landmark_ids)
         if not observations:
             return _result(direction, None, [], np.zeros((0, k)))
-        eta = _in_build_order(eta, landmark_ids, list(build.landmark_ids))
+        eta = eta_in_build_order(eta, landmark_ids, list(build.landmark_ids))
         landmark_ids = list(build.landmark_ids)
 
         allowed = None
@@ -123,18 +128,6 @@ def _step_transitions(a, bearings_deg, repeat_probability, repeat_max_gap_deg) -
     """A per step, mixed with the identity where a repeat is plausible."""
     gaps = np.abs(np.mod(np.diff(bearings_deg) + 180.0, 360.0) - 180.0)
     return RepeatSteps(a, np.where(gaps <= repeat_max_gap_deg, repeat_probability, 0.0))
-
-
-def _in_build_order(eta, identify_ids, build_ids) -> np.ndarray:
-    """eta's columns reordered to the site build's landmark order (they must be the same set)."""
-    if identify_ids == build_ids:
-        return eta
-    if sorted(identify_ids) != sorted(build_ids) or len(set(build_ids)) != len(build_ids):
-        raise InputError(
-            "identify's landmarks do not match the site build's; rebuild the site or rerun identify"
-        )
-    column = {lm: i for i, lm in enumerate(identify_ids)}
-    return eta[:, [column[lm] for lm in build_ids]]
 
 
 def _result(direction, log_prob, records, posterior) -> Artifact:

@@ -123,35 +123,51 @@ def grid_hypothesis(
     """The best (cell, bias) under the MSAC cost, with the inliers' MAP bias (step 1).
 
     grid_xy (C, 2); penalty (C, N): `visibility_penalty` of observation n's landmark from
-    cell c. Branch and bound: whatever the bias, a cell costs at least
-    sum_n min(penalty, T^2) / sigma^2, so the cells with the smallest bound are scored first
-    and the rest only if their bound could beat the best score found (usually few: most
-    cells see only some of the observed boards).
+    cell c. Whatever the bias, a cell costs at least sum_n min(penalty, T^2) / sigma^2.
     """
     t2 = p.threshold_deg**2
     floor = np.minimum(penalty, t2).sum(axis=1) / p.sigma_deg**2
-    first = np.flatnonzero(floor <= floor.min() + 0.5 * t2 / p.sigma_deg**2)
-    bias, cost = _score_cells(grid_xy[first], penalty[first], sightings, p)
-    scored, biases, costs = [first], [bias], [cost]
-    best_cost = float(cost.min())
-    rest = np.flatnonzero((floor > floor.min() + 0.5 * t2 / p.sigma_deg**2) & (floor < best_cost))
-    # The rest by their bound, a chunk at a time: each chunk's best tightens the cut-off.
-    for start in range(0, len(rest), BOUND_CHUNK):
-        if start == 0:
-            rest = rest[np.argsort(floor[rest], kind="stable")]
-        chunk = rest[start : start + BOUND_CHUNK]
-        chunk = chunk[floor[chunk] < best_cost]
-        if not len(chunk):
-            break
-        bias, cost = _score_cells(grid_xy[chunk], penalty[chunk], sightings, p)
-        scored.append(chunk), biases.append(bias), costs.append(cost)
-        best_cost = min(best_cost, float(cost.min()))
-    first, bias, cost = np.concatenate(scored), np.concatenate(biases), np.concatenate(costs)
-    best = int(np.argmin(cost))
-    cell, b = int(first[best]), float(bias[best])
+    cell, b, cost = best_cells(
+        floor,
+        lambda cells: _score_cells(grid_xy[cells], penalty[cells], sightings, p),
+        t2 / p.sigma_deg**2,
+    )
     residual = wrap_deg(sightings.bearing_deg - bearings_deg(grid_xy[cell], sightings.xy) - b)
     inlier = residual**2 + penalty[cell] <= t2
-    return Hypothesis(cell, np.array(grid_xy[cell], float), b, inlier, float(cost[best]))
+    return Hypothesis(cell, np.array(grid_xy[cell], float), b, inlier, cost)
+
+
+def best_cells(floor, score, outlier_cost, chunk=None) -> tuple[int, float, float]:
+    """(cell, bias, cost) of the lowest cost `score(cells) -> (bias, cost)` finds, by branch and
+    bound on each cell's lower bound `floor` (C,).
+
+    The cells within half an outlier's cost of the smallest bound are scored first (in
+    `chunk`s, or at once), the rest by their bound a BOUND_CHUNK at a time and only while
+    their bound could beat the best score found: usually few, since most cells see only some
+    of the observed boards.
+    """
+    near = floor <= floor.min() + 0.5 * outlier_cost
+    first = np.flatnonzero(near)
+    step = chunk or len(first)
+    scored, biases, costs = [], [], []
+    for start in range(0, len(first), step):
+        bias, cost = score(first[start : start + step])
+        scored.append(first[start : start + step]), biases.append(bias), costs.append(cost)
+    best_cost = float(min(c.min() for c in costs))
+    rest = np.flatnonzero(~near & (floor < best_cost))
+    rest = rest[np.argsort(floor[rest], kind="stable")]
+    # A chunk at a time: each chunk's best tightens the cut-off.
+    for start in range(0, len(rest), chunk or BOUND_CHUNK):
+        cells = rest[start : start + (chunk or BOUND_CHUNK)]
+        cells = cells[floor[cells] < best_cost]
+        if not len(cells):
+            break
+        bias, cost = score(cells)
+        scored.append(cells), biases.append(bias), costs.append(cost)
+        best_cost = min(best_cost, float(cost.min()))
+    cells, bias, cost = np.concatenate(scored), np.concatenate(biases), np.concatenate(costs)
+    best = int(np.argmin(cost))
+    return int(cells[best]), float(bias[best]), float(cost[best])
 
 
 def _score_cells(grid_xy, penalty, sightings: Sightings, p: RobustParams):

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from helpers import one_error_line, run_cli
 
+from sweeploc_cli.core.stage import Artifact
 from sweeploc_cli.errors import InputError
 from sweeploc_cli.evaluate.dataset_reader import load_dataset
 from sweeploc_cli.evaluate.metrics import (
@@ -154,7 +155,7 @@ def test_variant_parser():
         with pytest.raises(InputError, match=says):
             parse_variant(bad)
     names = [v.name for v in PAPER_VARIANTS]
-    assert names == ["sweeploc", "wo-seq-id", "wo-opt", "sextant", "movips", "robust"]
+    assert names == ["sweeploc", "wo-seq-id", "wo-opt", "sextant", "movips", "robust", "joint"]
 
 
 # -- data sets and the command ---------------------------------------------------------------
@@ -468,3 +469,22 @@ def test_make_dataset_renders_the_same_clips_on_a_dask_cluster(built_tiny_site, 
         for name in ("video.mp4", "compass.csv"):
             mine = (tmp_path / "here" / query["path"] / name).read_bytes()
             assert mine == (tmp_path / "dask" / query["path"] / name).read_bytes(), name
+
+
+def test_identification_is_scored_on_the_labels_the_locator_chose():
+    from types import SimpleNamespace
+
+    from sweeploc_cli.evaluate.runner import found_sequence
+
+    filter_labels = Artifact(data={"observations": [{"landmark": "a"}, {"landmark": "b"}]})
+    robust = SimpleNamespace(
+        artifacts={"filter": filter_labels, "locate": Artifact(data={"success": True})}
+    )
+    assert found_sequence(robust) == ["a", "b"]
+    joint = SimpleNamespace(
+        artifacts={
+            "filter": filter_labels,
+            "locate": Artifact(data={"success": True, "key_frame_labels": ["c", None]}),
+        }
+    )
+    assert found_sequence(joint) == ["c"]  # an outlier key frame names no landmark

@@ -27,10 +27,17 @@ from sweeploc_cli.models.site_build import SiteBuild
 from sweeploc_cli.sitebuild.tables import quantize_likelihood
 from sweeploc_plugins.locate_de import DifferentialEvolutionLocator
 from sweeploc_plugins.locate_ga import GeneticLocator
+from sweeploc_plugins.locate_joint import JointLocator, candidate_labels, unseen_landmarks
 from sweeploc_plugins.locate_mean import MeanIntersectionLocator
-from sweeploc_plugins.locate_robust import RobustLocator
+from sweeploc_plugins.locate_robust import RobustLocator, RobustParams
 
-LOCATORS = (MeanIntersectionLocator, GeneticLocator, DifferentialEvolutionLocator, RobustLocator)
+LOCATORS = (
+    MeanIntersectionLocator,
+    GeneticLocator,
+    DifferentialEvolutionLocator,
+    RobustLocator,
+    JointLocator,
+)
 SLUGS = ("starbucks", "ikea", "kfc", "burgerking", "mcdonalds", "nike", "adidas", "apple")
 # Eight boards on the walls of an open 20 x 20 m hall, two per wall, facing inwards.
 SQUARE_BOARDS = (
@@ -385,10 +392,11 @@ def test_result_contract(tiny, locator):
     observations.insert(1, {"landmark": "ghost", "bearing_deg": 50.0, "t_s": 0.1})
     result = locator().locate(site, build, observations)
     text = json.dumps(result, allow_nan=False)
+    own = {"key_frame_labels"} if locator is JointLocator else set()
     assert set(json.loads(text)) == {
         "success", "reason", "xy_m", "uncertainty_m", "covariance_m2", "regions", "crb_m",
         "compass_bias_deg", "compass_errors_deg", "landmarks", "intersections", "method",
-        "low_confidence", "low_confidence_reason",
+        "low_confidence", "low_confidence_reason", *own,
     }  # fmt: skip
     assert result["success"] and result["reason"] is None
     assert isinstance(result["low_confidence"], bool)
@@ -533,3 +541,108 @@ def test_robust_keeps_boards_seen_at_grazing_angles(square):
     assert error_m(result, truth) < 0.05
     hard = RobustLocator().locate(site, make_build(site, soft=False), observations)
     assert not all(lm["inlier"] for lm in hard["landmarks"]) and error_m(hard, truth) > 0.2
+
+
+# -- locate=joint: labels chosen with the position ----------------------------------------------
+
+
+def eta_rows(build, rows: list[dict[str, float]], spread: float = 0.0) -> np.ndarray:
+    """identify's eta in build order: each row's named probabilities, `spread` shared by the
+    other landmarks."""
+    eta = np.zeros((len(rows), len(build.landmark_ids)))
+    for n, row in enumerate(rows):
+        rest = [k for k, lm in enumerate(build.landmark_ids) if lm not in row]
+        eta[n, rest] = spread / max(len(rest), 1)
+        for landmark, p in row.items():
+            eta[n, build.index_of(landmark)] = p
+    return eta
+
+
+def test_joint_takes_the_runner_up_label_the_geometry_needs(square):
+    site, build = square
+    truth = np.array([12.2, 8.4])
+    ids = ["b0", "b1", "b2", "b3", "b4", "b5", "b7"]
+    # identify's best guess for the fifth board is b4, but the board is b6 (its second guess).
+    observations = observe(build, truth, ids, 6.0, 1.0, np.random.default_rng(4), {"b4": "b6"})
+    eta = eta_rows(build, [{lm: 0.9} for lm in ids], 0.1)
+    eta[4] = eta_rows(build, [{"b4": 0.6, "b6": 0.35}], 0.05)[0]
+    joint = JointLocator({"sigma_deg": 2.0}).locate(site, build, observations, probabilities=eta)
+    assert joint["key_frame_labels"] == ["b0", "b1", "b2", "b3", "b6", "b5", "b7"]
+    assert all(lm["inlier"] for lm in joint["landmarks"]) and len(joint["landmarks"]) == 7
+    assert error_m(joint, truth) < 0.5
+    # robust, given the top labels, can only drop the board: one landmark less to fit.
+    robust = RobustLocator({"sigma_deg": 2.0}).locate(site, build, observations)
+    assert sum(lm["inlier"] for lm in robust["landmarks"]) == 6
+
+
+def test_joint_never_uses_a_label_identify_rules_out(square):
+    site, build = square
+    truth = np.array([7.3, 11.6])
+    ids = ["b0", "b2", "b4", "b6"]
+    observations = observe(build, truth, ids, bias=4.0)
+    # A board right where b1 would be, that identify is sure is b3 (b1 gets 0.14%): not b1.
+    observations.insert(2, observe(build, truth, ["b1"], bias=4.0)[0])
+    eta = eta_rows(build, [{lm: 0.9} for lm in ids], 0.1)
+    eta = np.insert(eta, 2, eta_rows(build, [{"b3": 0.99}], 0.01)[0], axis=0)
+    result = JointLocator().locate(site, build, observations, probabilities=eta)
+    assert result["key_frame_labels"] == ["b0", "b2", None, "b4", "b6"]
+    assert error_m(result, truth) < 0.1
+    assert [(lm["id"], lm["inlier"]) for lm in result["landmarks"]][-1] == ("b3", False)
+
+
+def test_joint_counts_a_fragmented_track_once_and_a_board_at_one_bearing(square):
+    site, build = square
+    truth = np.array([10.0, 9.0])
+    ids = ["b0", "b2", "b2", "b4", "b6"]
+    observations = observe(build, truth, ids, bias=-3.0)
+    observations[2]["bearing_deg"] += 1.5  # the same board's track, broken in two
+    # A last sighting 11 degrees past b6 that looks like b6: b6 is the earlier sighting's,
+    # and one board cannot be at two bearings, so this one is an outlier.
+    extra = observe(build, truth, ["b6"], bias=-3.0)[0]
+    observations.append({**extra, "bearing_deg": extra["bearing_deg"] + 11.0, "t_s": 3.0})
+    eta = eta_rows(build, [{lm: 0.9} for lm in [*ids, "b6"]], 0.1)
+    result = JointLocator().locate(site, build, observations, probabilities=eta)
+    assert result["key_frame_labels"] == ["b0", "b2", "b2", "b4", "b6", None]
+    assert [lm["id"] for lm in result["landmarks"]] == ["b0", "b2", "b4", "b6"]
+    assert all(lm["inlier"] for lm in result["landmarks"]) and error_m(result, truth) < 0.1
+    bearing = {lm["id"]: lm["bearing_deg"] for lm in result["landmarks"]}
+    assert bearing["b2"] == pytest.approx(observations[1]["bearing_deg"] + 0.75, abs=0.01)
+
+
+def test_a_cell_pays_for_boards_it_would_have_seen_and_no_sighting_is(square):
+    site, build = square
+    truth = np.array([10.0, 9.0])
+    ids = ["b0", "b1", "b2", "b3"]  # a sweep from 204 back to 68 degrees
+    observations = observe(build, truth, ids)
+    params = RobustParams.from_conf(RobustLocator().conf)
+    cand = candidate_labels(eta_rows(build, [{lm: 1.0} for lm in ids]), observations, params, 4)
+    unseen = unseen_landmarks(build, cand, 0.8)
+    cell = np.array([int(np.argmin(np.hypot(*(build.grid_xy - truth).T)))])
+
+    def cost(missing: str) -> float:
+        seen = np.array([[build.index_of(lm) if lm != missing else -1 for lm in ids]])
+        return float(unseen.at(cell, build.grid_xy[cell], np.zeros(1), seen)[0])
+
+    assert cost("") == 0  # every board was seen; b4 to b7 lie outside the swept arc
+    v = build.likelihood_table()[cell[0], build.index_of("b2")] / 255
+    assert v > 0.5 and cost("b2") == pytest.approx(-2 * np.log(1 - 0.8 * v), rel=1e-5)
+    assert cost("b3") == 0  # at the arc's end: the sweep may have stopped just short of it
+
+
+def test_joint_reads_identify_eta_through_the_pipeline(tiny):
+    from sweeploc_cli.core.context import StageContext
+
+    site, build = tiny
+    observations = observe(build, [3, 2], ["north", "east", "south"])
+    order = list(reversed(build.landmark_ids))  # identify's columns need not be the build's
+    eta = eta_rows(build, [{lm: 0.9} for lm in ("north", "east", "south")], 0.1)
+    upstream = {
+        "identify": Artifact(
+            data={"landmarks": order, "observations": observations},
+            arrays={"eta": eta[:, [build.index_of(lm) for lm in order]]},
+        ),
+        "filter": Artifact(data={"observations": observations}),
+    }
+    artifact = JointLocator().run(StageContext(site=site, build=build), upstream)
+    assert artifact.data["success"] and artifact.data["method"] == "joint"
+    assert artifact.data["key_frame_labels"] == ["north", "east", "south"]

@@ -258,7 +258,7 @@ def query_row(query: DatasetQuery, variant: str, result: Location, scale: float 
     """The per-query metrics of one variant's run (what metrics.summarise adds up)."""
     truth = query.truth
     observations = result.artifacts["identify"].data.get("observations", [])
-    found = [o["landmark"] for o in result.artifacts["filter"].data.get("observations", [])]
+    found = found_sequence(result)
     precision, recall = keyframe_precision_recall(observations, truth.frames, scale)
     success = bool(result.success)  # the Location's: a level choice may refuse a fix
     used = [lm for lm in result.landmarks if lm.get("inlier", True)]
@@ -288,6 +288,15 @@ def query_row(query: DatasetQuery, variant: str, result: Location, scale: float 
         "stages": {kind: s["impl"] for kind, s in result.stages.items()},
         **_level_fields(query, result),
     }
+
+
+def found_sequence(result: Location) -> list[str]:
+    """The landmark sequence the pipeline found: the locate stage's per-key-frame labels when
+    it chose its own (locate=joint; outliers left out), else the filter's."""
+    labels = result.artifacts["locate"].data.get("key_frame_labels")
+    if isinstance(labels, list):
+        return [label for label in labels if isinstance(label, str)]
+    return [o["landmark"] for o in result.artifacts["filter"].data.get("observations", [])]
 
 
 def _level_fields(query: DatasetQuery, result: Location) -> dict:

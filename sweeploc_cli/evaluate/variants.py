@@ -49,6 +49,7 @@ PAPER_VARIANTS = (
     Variant("sextant", {"filter": "sextant", "locate": "sextant"}, label="Sextant-like"),
     Variant("movips", {"filter": "movips", "locate": "movips"}, label="MoVIPS-like"),
     Variant("robust", {"filter": "hmm", "locate": "robust"}, label="robust (ours)"),
+    Variant("joint", {"filter": "hmm", "locate": "joint"}, label="joint (ours)"),
 )
 
 

@@ -82,3 +82,15 @@ def landmark_sequence(observations, eta, landmark_ids, path, confidence) -> list
             }
         )
     return records
+
+
+def eta_in_build_order(eta, identify_ids, build_ids) -> np.ndarray:
+    """eta's columns reordered to the site build's landmark order (they must be the same set)."""
+    if identify_ids == build_ids:
+        return eta
+    if sorted(identify_ids) != sorted(build_ids) or len(set(build_ids)) != len(build_ids):
+        raise InputError(
+            "identify's landmarks do not match the site build's; rebuild the site or rerun identify"
+        )
+    column = {lm: i for i, lm in enumerate(identify_ids)}
+    return eta[:, [column[lm] for lm in build_ids]]

@@ -39,6 +39,7 @@ from sweeploc_cli.core.settings import Setting
 from sweeploc_cli.core.stage import Artifact
 from sweeploc_cli.errors import InputError
 from sweeploc_cli.geometry.triangulation import bearings_deg, merge_repeated, wrap_deg
+from sweeploc_cli.models.site_build import GridBlocks
 from sweeploc_cli.stagekit.filter_input import eta_in_build_order
 from sweeploc_cli.stagekit.location_record import failure, too_few_landmarks, with_confidence
 from sweeploc_cli.stagekit.sightings import Sightings, observations_of, usable_sightings
@@ -46,8 +47,6 @@ from sweeploc_plugins.locate_robust import (
     Hypothesis,
     RobustLocator,
     RobustParams,
-    best_cells,
-    dilated_likelihood,
     visibility_penalty,
 )
 
@@ -55,6 +54,8 @@ log = logging.getLogger(__name__)
 
 REPEAT_GAP_DEG = 10.0  # two key frames this close may be one board's fragmented track
 ARC_MARGIN_DEG = 5.0  # an unseen board this close to the swept arc's ends may just be outside
+BLOCK_CELLS = 4  # the search's blocks: 4 x 4 cells
+BLOCKS_AT_A_TIME = 128  # blocks whose cells are bounded together (about 2,000 cells)
 CHUNK_ELEMENTS = 4_000_000  # cells x biases x candidates scored at a time (about 16 MB)
 
 
@@ -130,10 +131,13 @@ def _fragments(top: np.ndarray, bearings: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Unseen:
-    """What the missed-board cost needs: every landmark, and the arc the sweep looked over."""
+    """What the missed-board cost needs: the landmarks a cell that sees some candidate could
+    see (those co-visible with a candidate), and the arc the sweep looked over."""
 
-    xy: np.ndarray  # (L, 2) every landmark, build order
-    likelihood: np.ndarray  # (C, L) uint8 detection likelihood in 1/255, every cell
+    considered: np.ndarray  # (U,) the landmarks considered
+    position: np.ndarray  # (L,) each landmark's place in `considered`, -1 if not there
+    xy: np.ndarray  # (U, 2) float32 their positions
+    likelihood: np.ndarray  # (C, L) uint8 the build's detection likelihood in 1/255
     arc_start_deg: float  # the swept arc's first bearing (observed frame, compass bias included)
     arc_deg: float  # its extent; 360 when the sweep went all round
     cost: np.ndarray  # (256,) float32 -2 ln(1 - rate * v) for v = i / 255 (cost units)
@@ -142,14 +146,18 @@ class Unseen:
         """(M,) the cost of the boards cells (M,) at xy (M, 2) with bias (M,) would have seen
         inside the swept arc, ARC_MARGIN_DEG clear of its ends, that no sighting is: explained
         (M, K) holds each cell's sightings' landmarks, -1 for an outlier."""
-        cost = self.cost[self.likelihood[cells]]
+        cost = self.cost[self.likelihood[cells][:, self.considered]]
         rows = np.repeat(np.arange(len(cells)), explained.shape[1])
-        seen = explained.ravel()
+        seen = np.where(explained >= 0, self.position[explained], -1).ravel()
         cost[rows[seen >= 0], seen[seen >= 0]] = 0
         if self.arc_deg < 360:
-            observed = bearings_deg(xy, self.xy) + bias[:, None]
+            # Only where there is a cost: a cell sees a few of the landmarks considered.
+            row, col = np.nonzero(cost)
+            d = self.xy[col] - np.asarray(xy, np.float32)[row]
+            observed = np.degrees(np.arctan2(d[:, 0], d[:, 1])) + bias[row]
             into = np.mod(observed - self.arc_start_deg, 360)
-            cost[(into < ARC_MARGIN_DEG) | (into > self.arc_deg - ARC_MARGIN_DEG)] = 0
+            outside = (into < ARC_MARGIN_DEG) | (into > self.arc_deg - ARC_MARGIN_DEG)
+            cost[row[outside], col[outside]] = 0
         return cost.sum(axis=1)
 
 
@@ -160,8 +168,14 @@ def unseen_landmarks(build, cand: Candidates, detection_rate: float) -> Unseen:
     start, extent = float(unwrapped.min()), float(np.ptp(unwrapped))
     v = np.arange(256) / 255
     cost = (-2 * np.log1p(-np.minimum(detection_rate * v, 1 - 1e-6))).astype(np.float32)
+    # A cell seeing none of the candidates has every sighting an outlier and never wins.
+    considered = np.flatnonzero(np.asarray(build.covisible, bool)[np.unique(cand.landmark)].any(0))
+    position = np.full(len(build.landmark_ids), -1)
+    position[considered] = np.arange(len(considered))
     return Unseen(
-        np.asarray(build.landmark_xy, float).reshape(-1, 2),
+        considered,
+        position,
+        np.asarray(build.landmark_xy, np.float32)[considered].reshape(-1, 2),
         build.likelihood_table(),
         start,
         360.0 if extent >= 360 - 2 * ARC_MARGIN_DEG else extent,
@@ -171,51 +185,150 @@ def unseen_landmarks(build, cand: Candidates, detection_rate: float) -> Unseen:
 
 @dataclass(frozen=True)
 class Visibility:
-    """The visibility penalty of the candidates' distinct landmarks from every cell: computed
-    once per landmark, not once per candidate (a landmark is often several sightings')."""
+    """The detection likelihoods of the candidates' distinct landmarks, each cell's the
+    largest over its neighbourhood (as robust's `dilated_likelihood`), found only for the
+    cells the search looks at: growing every candidate landmark's likelihood over the whole
+    grid took most of a query's time at the airport."""
 
     landmark: np.ndarray  # (U,) the distinct candidate landmarks, ascending
-    penalty: np.ndarray  # (C, U) float32 deg^2: `visibility_penalty`, dilated
-    column: np.ndarray  # (K, G) each candidate's column in `penalty`
+    likelihood: np.ndarray  # (C, L) uint8 in 1/255: the build's table (every landmark)
+    block_most: np.ndarray  # (B, L) uint8: its largest in each block and the blocks around
+    neighbours: np.ndarray  # (C, S) each cell and the cells around it (itself for none)
+    blocks: GridBlocks  # the grid in blocks, each with the blocks around it
+    column: np.ndarray  # (K, G) each candidate's column in `likelihood[:, landmark]`
+    blocked: np.ndarray | None  # (C,) cells outside the prior's disk: they see nothing
+    table: np.ndarray  # (256,) float32 the visibility penalty of v = i / 255, deg^2
+
+    def grown(self, cells, landmarks=None) -> np.ndarray:
+        """(M, U) uint8: the largest likelihood around each of cells (M,) of the candidates'
+        landmarks (or of `landmarks`)."""
+        columns = self.landmark if landmarks is None else landmarks
+        out = self.likelihood[self.neighbours[cells, 0]][:, columns]
+        for j in range(1, self.neighbours.shape[1]):
+            np.maximum(out, self.likelihood[self.neighbours[cells, j]][:, columns], out=out)
+        if self.blocked is not None:
+            out[self.blocked[cells]] = 0
+        return out
 
     def of_candidates(self, cells, cand: Candidates) -> np.ndarray:
         """(M, K, G) float32: each candidate's visibility penalty plus its label cost."""
-        return self.penalty[cells][:, self.column] + cand.label_cost.astype(np.float32)
+        return self.table[self.grown(cells)][:, self.column] + cand.label_cost.astype(np.float32)
 
-    def least_cost(self, cand: Candidates, t2: float) -> np.ndarray:
-        """(C,) sum over sightings of min(cheapest candidate's penalty, T^2): a lower bound
-        of every cell's cost, whatever the bias (in deg^2)."""
-        floor = np.zeros(len(self.penalty), np.float32)
-        for k in range(cand.shape[0]):
-            cheapest = (self.penalty[:, self.column[k]] + cand.label_cost[k]).min(axis=1)
-            floor += np.minimum(cheapest, t2)
-        return floor
+    def least_cost(self, cells, cand: Candidates, p: RobustParams) -> np.ndarray:
+        """(M,) each of cells' lower bound, whatever the bias: the sum over sightings of
+        min(cheapest candidate's cost, T^2) / sigma^2."""
+        return _least_cost(self.grown(cells), self.column, cand, p)
 
-    def of_landmarks(self, landmarks) -> np.ndarray:
-        """(C, N) float32: the penalty of landmarks (all among the candidates)."""
-        return self.penalty[:, np.searchsorted(self.landmark, landmarks)]
+    def block_least_cost(self, cand: Candidates, p: RobustParams) -> np.ndarray:
+        """(B,) a lower bound of every cell's cost in each block: `least_cost` of the largest
+        likelihood over the block and the blocks around it (which hold every cell's
+        neighbourhood)."""
+        return _least_cost(self.block_most[:, self.landmark], self.column, cand, p)
+
+    def at_cell(self, landmarks) -> CellPenalty:
+        """The penalty of `landmarks` at any one cell, worked out when asked for."""
+        return CellPenalty(self, np.asarray(landmarks))
+
+
+@dataclass(frozen=True)
+class CellPenalty:
+    """`penalty[cell]` (N,) float32 for robust's refinement, which looks at a cell or two:
+    growing its landmarks over the whole grid would take longer than the search."""
+
+    visibility: Visibility
+    landmarks: np.ndarray  # (N,)
+
+    def __getitem__(self, cell: int) -> np.ndarray:
+        return self.visibility.table[self.visibility.grown([cell], self.landmarks)[0]]
+
+
+def _least_cost(likelihood, column, cand: Candidates, p: RobustParams) -> np.ndarray:
+    """(M,) sum over sightings of min(-2 sigma^2 ln(v p) of the cheapest candidate, T^2) /
+    sigma^2, for likelihoods (M, U) in 1/255."""
+    best = np.zeros((len(likelihood), cand.shape[0]), np.float32)
+    for k, g in zip(*np.nonzero(np.isfinite(cand.label_cost)), strict=True):
+        vp = likelihood[:, column[k, g]] * np.float32(cand.probability[k, g] / 255)
+        np.maximum(best[:, k], vp, out=best[:, k])
+    with np.errstate(divide="ignore"):
+        cost = -2 * p.sigma_deg**2 * np.log(best)
+    return np.minimum(cost, p.threshold_deg**2).sum(axis=1) / p.sigma_deg**2
 
 
 def candidate_visibility(build, cand: Candidates, p: RobustParams, prior) -> Visibility:
     """The candidates' `Visibility` (a prior's disk: nothing seen from the cells outside it)."""
     distinct, column = np.unique(cand.landmark, return_inverse=True)
-    likelihood = dilated_likelihood(build, distinct, p.dilation_cells)
+    blocked = None
     if prior is not None:
         far = np.hypot(*(np.asarray(build.grid_xy, float) - (prior.x, prior.y)).T)
-        likelihood[far > prior.radius_m + build.grid_step_m] = 0
-    return Visibility(distinct, visibility_penalty(likelihood, p), column.reshape(cand.shape))
+        blocked = far > prior.radius_m + build.grid_step_m
+    reach = max(1, -(-p.dilation_cells // BLOCK_CELLS))  # blocks holding every neighbourhood
+    return Visibility(
+        distinct,
+        build.likelihood_table(),
+        build.block_likelihood(BLOCK_CELLS, reach),
+        build.grid_neighbours(p.dilation_cells),
+        build.grid_blocks(BLOCK_CELLS, reach),
+        column.reshape(cand.shape),
+        blocked,
+        visibility_penalty(np.arange(256, dtype=np.uint8), p),
+    )
+
+
+def best_cell(visibility: Visibility, cand: Candidates, p: RobustParams, score, chunk: int):
+    """(cell, bias, cost) of the lowest cost `score(cells) -> (bias, cost)` finds: branch and
+    bound in two levels, blocks by their bound, then their cells by theirs, each only while
+    its bound could beat the best score so far (exact: a bound never exceeds a cost)."""
+    block_floor = visibility.block_least_cost(cand, p)
+    order = np.argsort(block_floor, kind="stable")
+    best_cost, best, best_bias = np.inf, -1, 0.0
+    for start in range(0, len(order), BLOCKS_AT_A_TIME):
+        blocks = order[start : start + BLOCKS_AT_A_TIME]
+        blocks = blocks[block_floor[blocks] < best_cost]
+        if not len(blocks):
+            break
+        cells = visibility.blocks.cells_of(blocks)
+        floor = visibility.least_cost(cells, cand, p)
+        ranked = np.argsort(floor, kind="stable")
+        cells, floor = cells[ranked], floor[ranked]
+        for first in range(0, len(cells), chunk):
+            if floor[first] >= best_cost:
+                break
+            part = cells[first : first + chunk]
+            bias, cost = score(part)
+            i = int(np.argmin(cost))
+            if cost[i] < best_cost:
+                best_cost, best, best_bias = float(cost[i]), int(part[i]), float(bias[i])
+    return best, best_bias, best_cost
+
+
+def _bearings32(xy, landmark_xy) -> np.ndarray:
+    """float32 `bearings_deg` (M, 2) x (N, 2) -> (M, N): the scoring's hot path; float32 is
+    ample for ranking hypotheses (the refinement works in float64)."""
+    d = np.asarray(landmark_xy, np.float32)[None] - np.asarray(xy, np.float32)[:, None]
+    return np.degrees(np.arctan2(d[..., 0], d[..., 1]))
+
+
+def _wrap32(angle) -> np.ndarray:
+    """float32 `wrap_deg`: angles to [-180, 180)."""
+    angle = np.asarray(angle, np.float32) + np.float32(180)
+    angle -= np.float32(360) * np.floor(angle / np.float32(360))
+    return angle - np.float32(180)
 
 
 def _frame_errors(residual, bias, penalty, t2) -> np.ndarray:
-    """min over each frame's candidates of min(wrap(r - b)^2 + penalty, T^2): (..., K).
+    """min over each sighting's candidates of min(wrap(r - b)^2 + penalty, T^2): (..., K).
 
-    residual and penalty (..., K, G), bias broadcastable to (..., 1, 1)."""
-    error = residual - bias
-    np.abs(error, out=error)
-    np.minimum(error, 360 - error, out=error)
-    np.square(error, out=error)
-    error += penalty
-    return np.minimum(error.min(axis=-1), t2)
+    residual and penalty (..., K, G), bias broadcastable to (..., 1). One candidate column at
+    a time: numpy reduces a short last axis slowly, and this is the hot loop."""
+    best = None
+    for g in range(residual.shape[-1]):
+        error = residual[..., g] - bias
+        np.abs(error, out=error)
+        np.minimum(error, 360 - error, out=error)
+        np.square(error, out=error)
+        error += penalty[..., g]
+        best = error if best is None else np.minimum(best, error, out=best)
+    return np.minimum(best, t2, out=best)
 
 
 def _score_cells(cells, grid_xy, penalty, landmark_xy, cand: Candidates, unseen, p: RobustParams):
@@ -223,19 +336,18 @@ def _score_cells(cells, grid_xy, penalty, landmark_xy, cand: Candidates, unseen,
     plus the cost of the boards the cell would have seen and no sighting is."""
     grid = np.asarray(grid_xy, np.float32)
     k, g = cand.shape
-    predicted = bearings_deg(grid, landmark_xy.reshape(-1, 2).astype(np.float32))
-    residual = wrap_deg(cand.bearing_deg[:, None].astype(np.float32) - predicted.reshape(-1, k, g))
-    residual = residual.astype(np.float32)
+    predicted = _bearings32(grid, landmark_xy.reshape(-1, 2)).reshape(-1, k, g)
+    residual = _wrap32(cand.bearing_deg[:, None].astype(np.float32) - predicted)
     t2 = np.float32(p.threshold_deg**2)
     # Candidate biases: each frame's top label's residual, and 0 (the MAP step refines it).
     biases = np.concatenate([residual[:, :, 0], np.zeros((len(grid), 1), np.float32)], axis=1)
-    error = _frame_errors(residual[:, None], biases[:, :, None, None], penalty[:, None], t2)
+    error = _frame_errors(residual[:, None], biases[:, :, None], penalty[:, None], t2)
     cost = error.sum(axis=-1) / np.float32(p.sigma_deg**2) + np.square(biases / p.bias_prior_deg)
     rows = np.arange(len(grid))
     best = np.argmin(cost, axis=1)
     bias, cost = biases[rows, best], cost[rows, best]
     refined = _map_bias(residual, bias, penalty, p)
-    refined_error = _frame_errors(residual, refined[:, None, None], penalty, t2)
+    refined_error = _frame_errors(residual, refined[:, None], penalty, t2)
     refined_cost = refined_error.sum(axis=-1) / np.float32(p.sigma_deg**2) + np.square(
         refined / p.bias_prior_deg
     )
@@ -251,7 +363,7 @@ def _score_cells(cells, grid_xy, penalty, landmark_xy, cand: Candidates, unseen,
 def _cheapest_labels(residual, bias, penalty, p: RobustParams):
     """Each sighting's cheapest candidate at each cell and bias: (choice (M, K, 1) column,
     inlier (M, K), its offset from the bias (M, K))."""
-    offset = wrap_deg(residual - bias[:, None, None]).astype(np.float32)
+    offset = _wrap32(residual - bias[:, None, None])
     error = offset**2 + penalty
     choice = np.argmin(error, axis=-1)[..., None]
     inlier = np.take_along_axis(error, choice, -1)[..., 0] <= p.threshold_deg**2
@@ -262,7 +374,7 @@ def _map_bias(residual, bias, penalty, p: RobustParams) -> np.ndarray:
     """The inliers' closed-form MAP bias at each cell, each sighting on its cheapest label."""
     _, inlier, chosen = _cheapest_labels(residual, bias, penalty, p)
     total = np.sum(inlier * (bias[:, None] + chosen), axis=1)
-    return wrap_deg(total / (inlier.sum(axis=1) + p.shrink)).astype(np.float32)
+    return _wrap32(total / (inlier.sum(axis=1) + p.shrink))
 
 
 def frame_labels(xy, bias, penalty_at_cell, landmark_xy, cand: Candidates, p: RobustParams):
@@ -347,12 +459,12 @@ class JointLocator(RobustLocator):
         rate = float(self.conf["detection_rate"])
         unseen = unseen_landmarks(build, cand, rate) if rate > 0 else None
         grid_xy = np.asarray(build.grid_xy, float)
-        t2 = p.threshold_deg**2
-        floor = visibility.least_cost(cand, t2) / p.sigma_deg**2
         k, g = cand.shape
         chunk = max(1, CHUNK_ELEMENTS // ((k + 1) * k * g))
-        cell, bias, cost = best_cells(
-            floor,
+        cell, bias, cost = best_cell(
+            visibility,
+            cand,
+            p,
             lambda cells: _score_cells(
                 cells,
                 grid_xy[cells],
@@ -362,7 +474,6 @@ class JointLocator(RobustLocator):
                 unseen,
                 p,
             ),
-            t2 / p.sigma_deg**2,
             chunk,
         )
         at_cell = visibility.of_candidates([cell], cand)[0]
@@ -371,7 +482,7 @@ class JointLocator(RobustLocator):
         if inlier.sum() < p.min_inliers:
             best = Hypothesis(cell, grid_xy[cell], bias, inlier, cost)
             return self._too_few_inliers(best, sightings, p)
-        penalty = visibility.of_landmarks(sightings.index)
+        penalty = visibility.at_cell(sightings.index)
         start = Hypothesis(cell, np.array(grid_xy[cell], float), bias, inlier, cost)
         xy, bias, inlier = self._refine_on_floor(site, build, start, penalty, sightings, p)
         result = self._result(site, xy, bias, inlier, sightings, build, p)

@@ -646,3 +646,48 @@ def test_joint_reads_identify_eta_through_the_pipeline(tiny):
     artifact = JointLocator().run(StageContext(site=site, build=build), upstream)
     assert artifact.data["success"] and artifact.data["method"] == "joint"
     assert artifact.data["key_frame_labels"] == ["north", "east", "south"]
+
+
+def test_the_visibility_dilation_is_the_neighbourhood_maximum_for_any_landmark_count():
+    from types import SimpleNamespace
+
+    from sweeploc_plugins.locate_robust import dilated_likelihood
+
+    rng = np.random.default_rng(2)
+    ij = np.argwhere(rng.random((9, 11)) < 0.7)  # a ragged floor: holes have no cell
+    table = rng.integers(0, 256, (len(ij), 300), dtype=np.uint8)  # more than OpenCV's 128
+    build = SimpleNamespace(likelihood_table=lambda: table, grid_raster_index=ij)
+    grown = dilated_likelihood(build, np.arange(300), 1)
+    for c, (i, j) in enumerate(ij):
+        near = np.flatnonzero(np.abs(ij - (i, j)).max(axis=1) <= 1)
+        assert np.array_equal(grown[c], table[near].max(axis=0))
+
+
+def test_joint_search_finds_the_best_cell_that_scoring_every_cell_finds(square, monkeypatch):
+    """The two-level branch and bound skips blocks and cells by their bounds; it must find
+    the same optimum as scoring the whole grid."""
+    from sweeploc_plugins import locate_joint
+    from sweeploc_plugins.locate_joint import _score_cells, best_cell, candidate_visibility
+
+    monkeypatch.setattr(locate_joint, "BLOCKS_AT_A_TIME", 4)  # the square has 100 blocks
+    site, build = square
+    rng = np.random.default_rng(8)
+    params = RobustParams.from_conf(RobustLocator().conf)
+    for truth in ([4.2, 15.1], [13.0, 3.3], [10.0, 10.0]):
+        ids = ["b0", "b1", "b2", "b3", "b4", "b5", "b6", "b7"]
+        observations = observe(build, np.array(truth), ids, 5.0, 3.0, rng, {"b2": "b5"})
+        eta = eta_rows(build, [{lm: 0.6, ids[(n + 1) % 8]: 0.3} for n, lm in enumerate(ids)], 0.1)
+        cand = candidate_labels(eta, observations, params, 4)
+        visibility = candidate_visibility(build, cand, params, None)
+        landmark_xy = build.landmark_xy[cand.landmark]
+
+        def score(cells, visibility=visibility, cand=cand, landmark_xy=landmark_xy):
+            penalty = visibility.of_candidates(cells, cand)
+            return _score_cells(
+                cells, build.grid_xy[cells], penalty, landmark_xy, cand, None, params
+            )
+
+        cell, _, cost = best_cell(visibility, cand, params, score, 64)
+        _, every = score(np.arange(len(build.grid_xy)))
+        assert cost == pytest.approx(float(every.min()), rel=1e-6)
+        assert every[cell] == pytest.approx(float(every.min()), rel=1e-6)

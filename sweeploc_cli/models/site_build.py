@@ -21,6 +21,54 @@ from pathlib import Path
 import numpy as np
 
 
+def raster_neighbours(ij: np.ndarray, cells: int) -> np.ndarray:
+    """(N, (2 cells + 1)^2): each raster point's index, then those of the points within
+    `cells` steps of it (ij (N, 2) rows and columns); a position with none gives the point
+    itself, so a maximum over the row is the neighbourhood's."""
+    own = np.arange(len(ij))
+    if not len(ij):
+        return own[:, None]
+    raster = np.full(tuple(ij.max(axis=0) + 1 + 2 * cells), -1, np.int64)
+    raster[ij[:, 0] + cells, ij[:, 1] + cells] = own
+    columns = [own]
+    for di in range(-cells, cells + 1):
+        for dj in range(-cells, cells + 1):
+            if di or dj:
+                other = raster[ij[:, 0] + cells + di, ij[:, 1] + cells + dj]
+                columns.append(np.where(other >= 0, other, own))
+    return np.stack(columns, axis=1)
+
+
+@dataclass(frozen=True)
+class GridBlocks:
+    """The accessible grid in square blocks of cells, for bounds that hold for a whole block."""
+
+    order: np.ndarray  # (C,) the cells, block by block
+    starts: np.ndarray  # (B,) where each block's cells begin in `order`
+    neighbours: np.ndarray  # (B, S) each block and the blocks within `reach` (`raster_neighbours`)
+
+    @classmethod
+    def of(cls, ij: np.ndarray, size: int, reach: int) -> GridBlocks:
+        block_ij = ij // size
+        key = block_ij[:, 0] * (int(block_ij[:, 1].max(initial=0)) + 1) + block_ij[:, 1]
+        order = np.argsort(key, kind="stable")
+        first = np.flatnonzero(np.diff(key[order], prepend=-1) != 0)
+        return cls(order, first, raster_neighbours(block_ij[order[first]], reach))
+
+    def largest(self, table: np.ndarray) -> np.ndarray:
+        """(B, K): the largest of table (C, K) over each block and the blocks around it."""
+        most = np.maximum.reduceat(table[self.order], self.starts, axis=0)
+        around = most[self.neighbours[:, 0]]
+        for j in range(1, self.neighbours.shape[1]):
+            np.maximum(around, most[self.neighbours[:, j]], out=around)
+        return around
+
+    def cells_of(self, blocks: np.ndarray) -> np.ndarray:
+        """The cells of `blocks` (indices into the block list)."""
+        ends = np.append(self.starts[1:], len(self.order))
+        return np.concatenate([self.order[self.starts[b] : ends[b]] for b in blocks])
+
+
 @dataclass
 class SiteBuild:
     site: object
@@ -49,6 +97,30 @@ class SiteBuild:
         """(C, 2) int: each cell's row and column in a raster of the grid's bounding box."""
         corner = self.grid_xy.min(axis=0)
         return np.rint((self.grid_xy - corner) / self.grid_step_m).astype(np.int64)
+
+    def grid_neighbours(self, cells: int) -> np.ndarray:
+        """(C, (2 cells + 1)^2) int: each cell's index, then those of the cells within `cells`
+        steps of it (the cell itself where there is none); cached per `cells`."""
+        cache = self.__dict__.setdefault("_neighbours", {})
+        if cells not in cache:
+            cache[cells] = raster_neighbours(self.grid_raster_index, cells)
+        return cache[cells]
+
+    def grid_blocks(self, size: int, reach: int = 1) -> GridBlocks:
+        """The grid cut into size x size blocks of cells, each with the blocks within `reach`
+        blocks of it (cached)."""
+        cache = self.__dict__.setdefault("_blocks", {})
+        if (size, reach) not in cache:
+            cache[size, reach] = GridBlocks.of(self.grid_raster_index, size, reach)
+        return cache[size, reach]
+
+    def block_likelihood(self, size: int, reach: int = 1) -> np.ndarray:
+        """(B, K) uint8: the largest detection likelihood over each of `grid_blocks(size,
+        reach)` and the blocks around it (cached): a bound for all its cells at once."""
+        cache = self.__dict__.setdefault("_block_likelihood", {})
+        if (size, reach) not in cache:
+            cache[size, reach] = self.grid_blocks(size, reach).largest(self.likelihood_table())
+        return cache[size, reach]
 
     def digest(self) -> str:
         """What stages reading the build key their cache on: site content and build parameters."""

@@ -689,5 +689,14 @@ def test_joint_search_finds_the_best_cell_that_scoring_every_cell_finds(square, 
 
         cell, _, cost = best_cell(visibility, cand, params, score, 64)
         _, every = score(np.arange(len(build.grid_xy)))
+        # The bounds the search prunes by: a block's never exceeds its cells', nor a cell's
+        # its cost (and the block bound is tight somewhere, so it is not just very low).
+        floor = visibility.least_cost(np.arange(len(build.grid_xy)), cand, params)
+        assert np.all(floor <= every + 1e-4)
+        blocks = visibility.blocks
+        for b, block_floor in enumerate(visibility.block_least_cost(cand, params)):
+            inside = floor[blocks.cells_of(np.array([b]))]
+            assert block_floor <= inside.min() + 1e-4
+        assert np.isclose(visibility.block_least_cost(cand, params).min(), floor.min())
         assert cost == pytest.approx(float(every.min()), rel=1e-6)
         assert every[cell] == pytest.approx(float(every.min()), rel=1e-6)

@@ -10,7 +10,7 @@ site_packs/), on a fresh copy of its site pack under benchmarks/.cache/scale/:
    what each step wrote;
 2. a fresh data set of `--queries` sweeps (`make-dataset --seed 18`, a seed used nowhere
    else), evaluated with the default pipeline on one process: identification accuracy,
-   median error, and the per-query time of filter=hmm, locate=robust and the whole query
+   median error, and the per-query time of filter=hmm, the default locator and the whole query
    (the sum of its stages; the site open and warm).
 
 Prints the table, the growth ratios against the food plaza, and the issue's targets:

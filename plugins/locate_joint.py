@@ -402,7 +402,7 @@ def frame_labels(xy, bias, penalty_at_cell, landmark_xy, cand: Candidates, p: Ro
 
 class JointLocator(RobustLocator):
     name = "joint"
-    preference = 0
+    preference = 20  # the default: more accurate than robust on both fresh sets (docs/results.md)
     version = 1
     description = "position, compass bias and each key frame's label together, on the floor plan"
     settings = (
@@ -445,12 +445,21 @@ class JointLocator(RobustLocator):
         if not 1 <= max_labels <= 20:
             raise InputError(f"locate.max_labels must be in 1..20, got {max_labels}")
         cand = candidate_labels(probabilities, observations, p, max_labels)
-        if len(cand.bearing_deg) < 2 or not len(build.grid_xy):
-            filtered = usable_sightings(observations, build)
-            fail = too_few_landmarks(self.name, filtered, 2, source) or failure(
-                self.name, "the site build has no accessible grid cell", filtered
-            )
+        filtered = usable_sightings(observations, build)
+        # As every locator: too few of the filter's landmarks is a failure, unless joint's own
+        # labels give enough sightings; fewer than two sightings never localize.
+        needed = self.landmarks_needed()
+        seen = len(cand.bearing_deg)
+        fail = too_few_landmarks(self.name, filtered, needed, source)
+        if fail is not None and seen < needed:
             return with_confidence(fail)
+        if seen < 2:  # e.g. two key frames of one track, which the filter labelled apart
+            reason = f"fewer than 2 sightings that identify can name (got {seen})"
+            return with_confidence(failure(self.name, reason, filtered))
+        if not len(build.grid_xy):
+            return with_confidence(
+                failure(self.name, "the site build has no accessible grid cell", filtered)
+            )
         return with_confidence(self._solve_joint(site, build, observations, cand, prior, p))
 
     def _solve_joint(self, site, build, observations, cand, prior, p) -> dict:

@@ -264,7 +264,7 @@ def jacobian(xy, landmark_xy, p: RobustParams) -> np.ndarray:
 
 class RobustLocator(Locator):
     name = "robust"
-    preference = 10  # the default
+    preference = 10  # the default before locate=joint (issue 17)
     # 4: soft visibility (detection likelihoods); 3: calibrated covariance, regions,
     # low_confidence; 2: own Cauchy least squares
     version = 4

@@ -536,7 +536,7 @@ PIPELINE_FLAGS = [
     case("locate-unknown-stage-kind", lambda i: i.locate(None, None, "--stage", "smooth=x"), 2, "unknown stage kind 'smooth'"),
     case("locate-stage-without-name", lambda i: i.locate(None, None, "--stage", "detect"), 2, "'--stage': expected KIND=NAME"),
     case("locate-stage-without-kind", lambda i: i.locate(None, None, "--stage", "=oracle"), 2, "got '=oracle'"),
-    case("locate-set-unknown-key", lambda i: i.locate(None, None, "--set", "locate.nosuch=1"), 2, "--set locate.nosuch: locate=robust has no such setting"),
+    case("locate-set-unknown-key", lambda i: i.locate(None, None, "--set", "locate.nosuch=1"), 2, "--set locate.nosuch: locate=joint has no such setting"),
     case("locate-set-unknown-kind", lambda i: i.locate(None, None, "--set", "smooth.x=1"), 2, "--set smooth.*: unknown stage kind"),
     case("locate-set-negative", lambda i: i.locate(None, None, "--set", "locate.sigma_deg=-1"), 2, "--set locate.sigma_deg: must be >0, got -1"),
     case("locate-set-zero", lambda i: i.locate(None, None, "--set", "filter.smoothing=0"), 2, "--set filter.smoothing: must be >0"),

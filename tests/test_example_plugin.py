@@ -42,16 +42,16 @@ def test_the_installed_example_is_the_default_locate_stage(installed):
     rows = {(r["kind"], r["name"]): r for r in json.loads(result.stdout)["stages"]}
     example = rows[("locate", "least-squares")]
     assert example["module"] == "sweeploc_example.least_squares"
-    assert example["default"] and example["preference"] > rows[("locate", "robust")]["preference"]
-    assert not rows[("locate", "robust")]["default"]
+    assert example["default"] and example["preference"] > rows[("locate", "joint")]["preference"]
+    assert not rows[("locate", "joint")]["default"]
     assert [s["name"] for s in example["settings"]] == ["sigma_deg", "bias_prior_deg"]
 
 
-def test_without_it_robust_stays_the_default():
+def test_without_it_joint_stays_the_default():
     result = run_cli_subprocess("stages", "--json")
     rows = {(r["kind"], r["name"]): r for r in json.loads(result.stdout)["stages"]}
     assert ("locate", "least-squares") not in rows
-    assert rows[("locate", "robust")]["default"]
+    assert rows[("locate", "joint")]["default"] and not rows[("locate", "robust")]["default"]
 
 
 def test_the_example_localizes_a_sweep_by_default(installed, clip, built_tiny_site, tmp_path):

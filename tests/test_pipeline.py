@@ -65,6 +65,7 @@ def test_stages_lists_every_builtin():
         ("locate", "de"),
         ("locate", "mean"),
         ("locate", "robust"),
+        ("locate", "joint"),
     ]:
         assert (kind, name) in found
     oracle = next(s for s in json.loads(result.stdout)["stages"] if s["name"] == "oracle")

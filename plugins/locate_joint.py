@@ -440,6 +440,11 @@ class JointLocator(RobustLocator):
             return super().locate(site, build, observations, prior, source)
         if probabilities is None:
             probabilities = _one_hot(observations, build)
+        if np.shape(probabilities) != (len(observations), len(build.landmark_ids)):
+            raise InputError(
+                f"locate=joint: probabilities have shape {np.shape(probabilities)}, expected "
+                f"({len(observations)} key frames, {len(build.landmark_ids)} landmarks)"
+            )
         p = RobustParams.from_conf(self.conf)
         max_labels = int(self.conf["max_labels"])
         if not 1 <= max_labels <= 20:

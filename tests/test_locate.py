@@ -700,3 +700,11 @@ def test_joint_search_finds_the_best_cell_that_scoring_every_cell_finds(square, 
         assert np.isclose(visibility.block_least_cost(cand, params).min(), floor.min())
         assert cost == pytest.approx(float(every.min()), rel=1e-6)
         assert every[cell] == pytest.approx(float(every.min()), rel=1e-6)
+
+
+def test_joint_refuses_probabilities_that_do_not_match_the_key_frames(tiny):
+    site, build = tiny
+    observations = observe(build, [3, 2], ["north", "east", "south"])
+    wrong = np.full((2, len(build.landmark_ids)), 0.5)  # two rows for three key frames
+    with pytest.raises(InputError, match=r"expected \(3 key frames"):
+        JointLocator().locate(site, build, observations, probabilities=wrong)

@@ -403,7 +403,7 @@ def frame_labels(xy, bias, penalty_at_cell, landmark_xy, cand: Candidates, p: Ro
 class JointLocator(RobustLocator):
     name = "joint"
     preference = 20  # the default: more accurate than robust on both fresh sets (docs/results.md)
-    version = 1
+    version = 2  # 2: a label's confidence is the filter's posterior (level_choice reads it)
     description = "position, compass bias and each key frame's label together, on the floor plan"
     settings = (
         *RobustLocator.settings,
@@ -429,13 +429,28 @@ class JointLocator(RobustLocator):
         source = "the video" if ctx.video is not None else "the observations"
         observations = observations_of(upstream)
         probabilities = label_probabilities(upstream, observations, ctx.build)
-        return Artifact(
-            data=self.locate(ctx.site, ctx.build, observations, ctx.prior, source, probabilities)
+        posterior = upstream["filter"].arrays.get("posterior")
+        if posterior is not None and np.shape(posterior) != np.shape(probabilities):
+            posterior = None
+        location = self.locate(
+            ctx.site, ctx.build, observations, ctx.prior, source, probabilities, posterior
         )
+        return Artifact(data=location)
 
-    def locate(self, site, build, observations, prior=None, source="the video", probabilities=None):
-        """location.json's dict; `probabilities`: identify's eta (key frames, landmarks in
-        build order), by default the filter's labels taken as certain."""
+    def locate(
+        self,
+        site,
+        build,
+        observations,
+        prior=None,
+        source="the video",
+        probabilities=None,
+        confidences=None,
+    ):
+        """location.json's dict. probabilities: identify's eta (key frames, landmarks in
+        build order), by default the filter's labels taken as certain; confidences: what
+        each chosen label's `confidence` reports, the filter's posterior of that key frame and
+        landmark (what level_choice's score expects), by default its probability."""
         if build is None:
             return super().locate(site, build, observations, prior, source)
         if probabilities is None:
@@ -465,9 +480,9 @@ class JointLocator(RobustLocator):
             return with_confidence(
                 failure(self.name, "the site build has no accessible grid cell", filtered)
             )
-        return with_confidence(self._solve_joint(site, build, observations, cand, prior, p))
+        return with_confidence(self._solve_joint(site, build, cand, prior, p, confidences))
 
-    def _solve_joint(self, site, build, observations, cand, prior, p) -> dict:
+    def _solve_joint(self, site, build, cand, prior, p, confidences) -> dict:
         landmark_xy = np.asarray(build.landmark_xy, float)[cand.landmark]
         visibility = candidate_visibility(build, cand, p, prior)
         rate = float(self.conf["detection_rate"])
@@ -492,7 +507,7 @@ class JointLocator(RobustLocator):
         )
         at_cell = visibility.of_candidates([cell], cand)[0]
         choice = frame_labels(grid_xy[cell], bias, at_cell, landmark_xy, cand, p)
-        sightings, inlier = _labelled_sightings(cand, choice, build)
+        sightings, inlier = _labelled_sightings(cand, choice, build, confidences)
         if inlier.sum() < p.min_inliers:
             best = Hypothesis(cell, grid_xy[cell], bias, inlier, cost)
             return self._too_few_inliers(best, sightings, p)
@@ -509,16 +524,24 @@ class JointLocator(RobustLocator):
         return result
 
 
-def _labelled_sightings(cand: Candidates, choice, build) -> tuple[Sightings, np.ndarray]:
+def _labelled_sightings(
+    cand: Candidates, choice, build, confidences=None
+) -> tuple[Sightings, np.ndarray]:
     """The chosen labels as sightings (repeats merged), then the outlier sightings under their
-    top label where it is not already used: (sightings, inlier mask)."""
+    top label where it is not already used: (sightings, inlier mask). A sighting's confidence
+    is its label's probability, or the largest of `confidences` (key frames, landmarks) over
+    its key frames."""
     ids = list(build.landmark_ids)
     chosen, rejected = [], []
     for row, column in enumerate(choice):
         record = {"bearing_deg": float(cand.bearing_deg[row]), "t_s": float(cand.t_s[row])}
         column = max(column, 0)  # an outlier is shown under its top label
-        record["landmark"] = ids[cand.landmark[row, column]]
-        record["confidence"] = float(cand.probability[row, column])
+        landmark = cand.landmark[row, column]
+        record["landmark"] = ids[landmark]
+        record["confidence"] = float(cand.probability[row, column])  # weighs repeats' merge
+        if confidences is not None:
+            frames = np.flatnonzero(cand.row_of_frame == row)
+            record["shown"] = float(np.max(confidences[frames, landmark]))
         (chosen if choice[row] >= 0 else rejected).append(record)
     used = {o["landmark"] for o in chosen}
     rejected = [o for o in rejected if o["landmark"] not in used]
@@ -531,6 +554,12 @@ def _labelled_sightings(cand: Candidates, choice, build) -> tuple[Sightings, np.
         np.concatenate([inliers.confidence, outliers.confidence]),
         np.concatenate([inliers.t_s, outliers.t_s]),
     )
+    if confidences is not None:
+        reported: dict[str, float] = {}
+        for record in chosen + rejected:
+            landmark = record["landmark"]
+            reported[landmark] = max(reported.get(landmark, 0.0), record["shown"])
+        sightings.confidence = np.array([reported[i] for i in sightings.ids], float)
     inlier = np.arange(len(sightings)) < len(inliers)
     return sightings, inlier
 

@@ -708,3 +708,22 @@ def test_joint_refuses_probabilities_that_do_not_match_the_key_frames(tiny):
     wrong = np.full((2, len(build.landmark_ids)), 0.5)  # two rows for three key frames
     with pytest.raises(InputError, match=r"expected \(3 key frames"):
         JointLocator().locate(site, build, observations, probabilities=wrong)
+
+
+def test_joint_reports_the_filters_confidence_in_the_labels_it_chose(tiny):
+    from sweeploc_cli.core.context import StageContext
+
+    site, build = tiny
+    observations = observe(build, [3, 2], ["north", "east", "south"])
+    eta = eta_rows(build, [{lm: 0.6} for lm in ("north", "east", "south")], 0.4)
+    posterior = eta_rows(build, [{lm: 0.95} for lm in ("north", "east", "south")], 0.05)
+    upstream = {
+        "identify": Artifact(
+            data={"landmarks": list(build.landmark_ids), "observations": observations},
+            arrays={"eta": eta},
+        ),
+        "filter": Artifact(data={"observations": observations}, arrays={"posterior": posterior}),
+    }
+    result = JointLocator().run(StageContext(site=site, build=build), upstream).data
+    # level_choice scores a level by these confidences, tuned on the filter's
+    assert [lm["confidence"] for lm in result["landmarks"]] == pytest.approx([0.95] * 3)

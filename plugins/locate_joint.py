@@ -39,7 +39,7 @@ from sweeploc_cli.core.settings import Setting
 from sweeploc_cli.core.stage import Artifact
 from sweeploc_cli.errors import InputError
 from sweeploc_cli.geometry.triangulation import bearings_deg, merge_repeated, wrap_deg
-from sweeploc_cli.models.site_build import GridBlocks
+from sweeploc_cli.models.site_build import GridBlocks, neighbourhood_max
 from sweeploc_cli.stagekit.filter_input import eta_in_build_order
 from sweeploc_cli.stagekit.location_record import failure, too_few_landmarks, with_confidence
 from sweeploc_cli.stagekit.sightings import Sightings, observations_of, usable_sightings
@@ -203,9 +203,7 @@ class Visibility:
         """(M, U) uint8: the largest likelihood around each of cells (M,) of the candidates'
         landmarks (or of `landmarks`)."""
         columns = self.landmark if landmarks is None else landmarks
-        out = self.likelihood[self.neighbours[cells, 0]][:, columns]
-        for j in range(1, self.neighbours.shape[1]):
-            np.maximum(out, self.likelihood[self.neighbours[cells, j]][:, columns], out=out)
+        out = neighbourhood_max(self.likelihood, self.neighbours[cells])[:, columns]
         if self.blocked is not None:
             out[self.blocked[cells]] = 0
         return out

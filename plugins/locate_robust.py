@@ -46,6 +46,7 @@ from sweeploc_cli.geometry.triangulation import (
     weighted_centre,
     wrap_deg,
 )
+from sweeploc_cli.models.site_build import neighbourhood_max
 from sweeploc_cli.stagekit.floor import floor_cut_covariance, snap_to_accessible
 from sweeploc_cli.stagekit.location_record import (
     crb_or_none,
@@ -60,7 +61,6 @@ log = logging.getLogger(__name__)
 
 REFINE_ROUNDS = 3  # refine, re-check inliers, refine again while the inlier set changes
 BOUND_CHUNK = 2048  # cells scored at a time once the branch and bound passes the first set
-CV_MAX_CHANNELS = 128  # the most channels an OpenCV image from Python may have
 
 
 @dataclass(frozen=True)
@@ -138,28 +138,24 @@ def grid_hypothesis(
     return Hypothesis(cell, np.array(grid_xy[cell], float), b, inlier, cost)
 
 
-def best_cells(floor, score, outlier_cost, chunk=None) -> tuple[int, float, float]:
+def best_cells(floor, score, outlier_cost) -> tuple[int, float, float]:
     """(cell, bias, cost) of the lowest cost `score(cells) -> (bias, cost)` finds, by branch and
     bound on each cell's lower bound `floor` (C,).
 
-    The cells within half an outlier's cost of the smallest bound are scored first (in
-    `chunk`s, or at once), the rest by their bound a BOUND_CHUNK at a time and only while
-    their bound could beat the best score found: usually few, since most cells see only some
-    of the observed boards.
+    The cells within half an outlier's cost of the smallest bound are scored first, the rest
+    by their bound a BOUND_CHUNK at a time and only while their bound could beat the best
+    score found: usually few, since most cells see only some of the observed boards.
     """
     near = floor <= floor.min() + 0.5 * outlier_cost
     first = np.flatnonzero(near)
-    step = chunk or len(first)
-    scored, biases, costs = [], [], []
-    for start in range(0, len(first), step):
-        bias, cost = score(first[start : start + step])
-        scored.append(first[start : start + step]), biases.append(bias), costs.append(cost)
-    best_cost = float(min(c.min() for c in costs))
+    bias, cost = score(first)
+    scored, biases, costs = [first], [bias], [cost]
+    best_cost = float(cost.min())
     rest = np.flatnonzero(~near & (floor < best_cost))
     rest = rest[np.argsort(floor[rest], kind="stable")]
     # A chunk at a time: each chunk's best tightens the cut-off.
-    for start in range(0, len(rest), chunk or BOUND_CHUNK):
-        cells = rest[start : start + (chunk or BOUND_CHUNK)]
+    for start in range(0, len(rest), BOUND_CHUNK):
+        cells = rest[start : start + BOUND_CHUNK]
         cells = cells[floor[cells] < best_cost]
         if not len(cells):
             break
@@ -218,24 +214,11 @@ def dilated_likelihood(build, landmarks: np.ndarray, cells: int) -> np.ndarray:
 
     A cell centre can be up to half a step from the user; near a doorway or a corner that
     half step decides whether a board is in sight, so the veto uses the neighbourhood.
-    OpenCV's dilation does the neighbourhood maximum (128 landmarks a call): 2.6x
-    faster than numpy's shifted maxima at the airport.
     """
     likelihood = build.likelihood_table()[:, np.asarray(landmarks, int)]
-    if cells == 0 or not len(likelihood) or not likelihood.shape[1]:
+    if cells == 0 or not len(likelihood):
         return likelihood
-    import cv2  # here, not at the top: `triangulate` runs without the vision stack
-
-    ij = build.grid_raster_index
-    kernel = np.ones((2 * cells + 1, 2 * cells + 1), np.uint8)
-    grown = np.empty_like(likelihood)
-    for start in range(0, likelihood.shape[1], CV_MAX_CHANNELS):
-        part = likelihood[:, start : start + CV_MAX_CHANNELS]
-        raster = np.zeros((*(ij.max(axis=0) + 1), part.shape[1]), np.uint8)
-        raster[ij[:, 0], ij[:, 1]] = part
-        dilated = cv2.dilate(raster, kernel).reshape(*raster.shape[:2], -1)
-        grown[:, start : start + part.shape[1]] = dilated[ij[:, 0], ij[:, 1]]
-    return grown
+    return neighbourhood_max(likelihood, build.grid_neighbours(cells))
 
 
 def refine(start: Hypothesis, sightings: Sightings, p: RobustParams) -> tuple[np.ndarray, float]:

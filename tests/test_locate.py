@@ -651,12 +651,15 @@ def test_joint_reads_identify_eta_through_the_pipeline(tiny):
 def test_the_visibility_dilation_is_the_neighbourhood_maximum_for_any_landmark_count():
     from types import SimpleNamespace
 
+    from sweeploc_cli.models.site_build import raster_neighbours
     from sweeploc_plugins.locate_robust import dilated_likelihood
 
     rng = np.random.default_rng(2)
     ij = np.argwhere(rng.random((9, 11)) < 0.7)  # a ragged floor: holes have no cell
-    table = rng.integers(0, 256, (len(ij), 300), dtype=np.uint8)  # more than OpenCV's 128
-    build = SimpleNamespace(likelihood_table=lambda: table, grid_raster_index=ij)
+    table = rng.integers(0, 256, (len(ij), 300), dtype=np.uint8)
+    build = SimpleNamespace(
+        likelihood_table=lambda: table, grid_neighbours=lambda cells: raster_neighbours(ij, cells)
+    )
     grown = dilated_likelihood(build, np.arange(300), 1)
     for c, (i, j) in enumerate(ij):
         near = np.flatnonzero(np.abs(ij - (i, j)).max(axis=1) <= 1)

@@ -39,6 +39,15 @@ def raster_neighbours(ij: np.ndarray, cells: int) -> np.ndarray:
     return np.stack(columns, axis=1)
 
 
+def neighbourhood_max(values: np.ndarray, neighbours: np.ndarray) -> np.ndarray:
+    """(M, ...): the largest of values (N, ...) over each row of neighbours (M, S) of
+    indices into it (as `raster_neighbours` gives)."""
+    out = values[neighbours[:, 0]]
+    for j in range(1, neighbours.shape[1]):
+        np.maximum(out, values[neighbours[:, j]], out=out)
+    return out
+
+
 @dataclass(frozen=True)
 class GridBlocks:
     """The accessible grid in square blocks of cells, for bounds that hold for a whole block."""
@@ -58,10 +67,7 @@ class GridBlocks:
     def largest(self, table: np.ndarray) -> np.ndarray:
         """(B, K): the largest of table (C, K) over each block and the blocks around it."""
         most = np.maximum.reduceat(table[self.order], self.starts, axis=0)
-        around = most[self.neighbours[:, 0]]
-        for j in range(1, self.neighbours.shape[1]):
-            np.maximum(around, most[self.neighbours[:, j]], out=around)
-        return around
+        return neighbourhood_max(most, self.neighbours)
 
     def cells_of(self, blocks: np.ndarray) -> np.ndarray:
         """The cells of `blocks` (indices into the block list)."""

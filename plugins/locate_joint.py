@@ -401,7 +401,9 @@ def frame_labels(xy, bias, penalty_at_cell, landmark_xy, cand: Candidates, p: Ro
 class JointLocator(RobustLocator):
     name = "joint"
     preference = 20  # the default: more accurate than robust on both fresh sets (docs/results.md)
-    version = 2  # 2: a label's confidence is the filter's posterior (level_choice reads it)
+    # 3: robust's compass drift and heading error, regions, unsure-label check (its version 5)
+    # 2: a label's confidence is the filter's posterior (level_choice reads it)
+    version = 3
     description = "position, compass bias and each key frame's label together, on the floor plan"
     settings = (
         *RobustLocator.settings,
@@ -511,8 +513,8 @@ class JointLocator(RobustLocator):
             return self._too_few_inliers(best, sightings, p)
         penalty = visibility.at_cell(sightings.index)
         start = Hypothesis(cell, np.array(grid_xy[cell], float), bias, inlier, cost)
-        xy, bias, inlier = self._refine_on_floor(site, build, start, penalty, sightings, p)
-        result = self._result(site, xy, bias, inlier, sightings, build, p)
+        xy, compass, inlier = self._refine_on_floor(site, build, start, penalty, sightings, p)
+        result = self._result(site, xy, compass, inlier, sightings, build, p)
         result["key_frame_labels"] = [
             None
             if row < 0 or choice[row] < 0

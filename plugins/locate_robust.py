@@ -1,9 +1,11 @@
-"""locate=robust: position and one common compass bias, robust to mis-identified landmarks.
+"""locate=robust: position and the compass's error, robust to mis-identified landmarks.
 
-Model: observed bearing = true bearing(x, y) + b + noise (sigma), b ~ N(0, bias_prior), and some
-observations are wrong (a mis-identified landmark). A phone compass indoors is off by a
-roughly constant bias during a 6-8 s sweep, so one bias explains the bearings far better than
-the paper's free per-landmark errors, which can make any position consistent.
+Model: observed bearing = true bearing(x, y) + compass error + noise (sigma), and some
+observations are wrong (a mis-identified landmark). The compass error is a bias b ~ N(0,
+bias_prior), plus a small drift and heading-dependent part (stagekit/compass_terms.py). A
+phone compass indoors is off by a roughly constant bias during a 6-8 s sweep, so one bias
+explains the bearings far better than the paper's free per-landmark errors, which can make
+any position consistent.
 
 1. Hypotheses on the site build's accessible grid: for each cell, the residuals r_n to every
    landmark and candidate biases b in {r_n} + {0}; score each (cell, b) by the truncated
@@ -12,8 +14,8 @@ the paper's free per-landmark errors, which can make any position consistent.
    landmark n (view angle, range, the share of the board in sight): a board seen edge-on or
    half hidden costs a little, one the cell cannot see at all is an outlier. Then the
    inliers' closed-form MAP bias and a rescore. All cells at once in numpy.
-2. Refine (x, y, b) from the best cell with a Cauchy-loss least squares on the inliers plus the
-   bias-prior residual; re-check the inliers at the refined point.
+2. Refine (x, y) and the compass terms from the best cell with a Cauchy-loss least squares on
+   the inliers plus the priors' residuals; re-check the inliers at the refined point.
 3. Stay on the accessible floor: a refined point less than a grid step off it is moved onto
    it; farther off, the previous estimate (at first the best cell) is kept.
 4. Covariance s^2 (J^T J)^-1 at the solution, s the calibrated `uncertainty_sigma_deg`, cut
@@ -21,10 +23,12 @@ the paper's free per-landmark errors, which can make any position consistent.
    are those of a 2-D Student t with `region_prior_dof` + n - 2 degrees of freedom (n inliers
    and the bias prior, less x, y and b): a fix on few landmarks has heavier tails, since
    little checks its landmarks. CRB of the inliers at the estimate.
+5. An inlier the filter is unsure of, whose removal moves the estimate out of that 95%
+   region, makes the fix low-confidence (`fragile_label`).
 
-location.json: compass_bias_deg is b; compass_errors_deg is each landmark's total error
-(observed minus predicted bearing, i.e. b plus its residual), which shows how far off an
-outlier was.
+location.json: compass_bias_deg is b, compass_model every term; compass_errors_deg is each
+landmark's total error (observed minus predicted bearing: the compass error plus its
+residual), which shows how far off an outlier was.
 """
 
 from __future__ import annotations
@@ -47,6 +51,7 @@ from sweeploc_cli.geometry.triangulation import (
     wrap_deg,
 )
 from sweeploc_cli.models.site_build import neighbourhood_max
+from sweeploc_cli.stagekit.compass_terms import CompassModel, CompassPriors, reference_time
 from sweeploc_cli.stagekit.floor import floor_cut_covariance, snap_to_accessible
 from sweeploc_cli.stagekit.location_record import (
     crb_or_none,
@@ -59,6 +64,7 @@ from sweeploc_cli.stagekit.sightings import Sightings
 
 log = logging.getLogger(__name__)
 
+UNSURE_CONFIDENCE = 0.5  # a label the filter gives less than this is checked for influence
 REFINE_ROUNDS = 3  # refine, re-check inliers, refine again while the inlier set changes
 BOUND_CHUNK = 2048  # cells scored at a time once the branch and bound passes the first set
 
@@ -70,8 +76,10 @@ class RobustParams:
     threshold_deg: float
     min_inliers: int
     dilation_cells: int
-    uncertainty_sigma_deg: float = 3.46
+    uncertainty_sigma_deg: float = 2.2
     region_prior_dof: float = 3.0
+    drift_prior_deg_per_s: float = 0.0  # 0: no drift term
+    heading_error_prior_deg: float = 0.0  # 0: no heading sinusoid
 
     @classmethod
     def from_conf(cls, conf: dict) -> RobustParams:
@@ -83,6 +91,8 @@ class RobustParams:
             int(conf["visibility_dilation_cells"]),
             float(conf["uncertainty_sigma_deg"]),
             float(conf["region_prior_dof"]),
+            float(conf["drift_prior_deg_per_s"]),
+            float(conf["heading_error_prior_deg"]),
         )
         if params.sigma_deg <= 0 or params.bias_prior_deg <= 0 or params.threshold_deg <= 0:
             raise ValueError("sigma_deg, bias_prior_deg and inlier_threshold_deg must be > 0")
@@ -92,7 +102,15 @@ class RobustParams:
             raise ValueError("visibility_dilation_cells must not be negative")
         if not params.uncertainty_sigma_deg > 0 or not params.region_prior_dof > 0:
             raise ValueError("uncertainty_sigma_deg and region_prior_dof must be > 0")
+        if not (params.drift_prior_deg_per_s >= 0 and params.heading_error_prior_deg >= 0):
+            raise ValueError("drift_prior_deg_per_s and heading_error_prior_deg must be >= 0")
         return params
+
+    @property
+    def compass_priors(self) -> CompassPriors:
+        return CompassPriors(
+            self.bias_prior_deg, self.drift_prior_deg_per_s, self.heading_error_prior_deg
+        )
 
     @property
     def shrink(self) -> float:
@@ -221,36 +239,66 @@ def dilated_likelihood(build, landmarks: np.ndarray, cells: int) -> np.ndarray:
     return neighbourhood_max(likelihood, build.grid_neighbours(cells))
 
 
-def refine(start: Hypothesis, sightings: Sightings, p: RobustParams) -> tuple[np.ndarray, float]:
-    """Cauchy-loss least squares over (x, y, b) on the inliers (step 2): ((x, y), b)."""
+def refine(
+    start: Hypothesis, sightings: Sightings, p: RobustParams
+) -> tuple[np.ndarray, CompassModel]:
+    """Cauchy-loss least squares over (x, y) and the compass terms on the inliers (step 2)."""
     z = sightings.xy[start.inlier]
     theta = sightings.bearing_deg[start.inlier]
-    prior_scale = p.sigma_deg / p.bias_prior_deg
+    t_ref = reference_time(sightings.t_s)
+    priors = p.compass_priors
+    design = priors.design(sightings.t_s[start.inlier] - t_ref, theta)
+    scales = priors.scales(p.sigma_deg)
 
     def residuals(v):
-        r = wrap_deg(theta - bearings_deg(v[:2], z) - v[2])
-        return np.append(r, prior_scale * v[2])
+        r = wrap_deg(theta - bearings_deg(v[:2], z) - design @ v[2:])
+        return np.concatenate([r, scales * v[2:]])
 
-    x0 = np.array([start.xy[0], start.xy[1], start.bias_deg])
-    x = cauchy_least_squares(residuals, lambda v: jacobian(v[:2], z, p), x0, p.sigma_deg)
-    return x[:2], float(x[2])
+    x0 = np.concatenate([start.xy, CompassModel.bias_only(start.bias_deg, t_ref, priors).terms])
+    x = cauchy_least_squares(residuals, lambda v: jacobian(v[:2], z, p, design), x0, p.sigma_deg)
+    return x[:2], CompassModel(x[2:], t_ref, priors)
 
 
-def jacobian(xy, landmark_xy, p: RobustParams) -> np.ndarray:
-    """(N + 1, 3) Jacobian of the refinement residuals (deg) over (x m, y m, b deg)."""
-    jac = np.zeros((len(landmark_xy) + 1, 3))
-    jac[:-1, :2] = -np.degrees(bearing_gradient_rad(xy, landmark_xy))
-    jac[:-1, 2] = -1.0
-    jac[-1, 2] = p.sigma_deg / p.bias_prior_deg
+def jacobian(xy, landmark_xy, p: RobustParams, design: np.ndarray) -> np.ndarray:
+    """(N + k, 2 + k) Jacobian of the refinement residuals (deg) over (x m, y m) and the k
+    compass terms; design: the N observations' `CompassPriors.design`."""
+    scales = p.compass_priors.scales(p.sigma_deg)
+    k, n = len(scales), len(landmark_xy)
+    jac = np.zeros((n + k, 2 + k))
+    jac[:n, :2] = -np.degrees(bearing_gradient_rad(xy, landmark_xy))
+    jac[:n, 2:] = -design
+    jac[n:, 2:] = np.diag(scales)
     return jac
+
+
+def fragile_label(xy, compass, inlier, sightings, covariance, d2_95, p) -> str | None:
+    """Why the fix rests on a landmark the filter is unsure of, or None: for each inlier
+    whose confidence is below UNSURE_CONFIDENCE, the estimate refitted without it; if that
+    lands outside the fix's own 95% region, the region does not hold."""
+    information = np.linalg.inv(covariance)
+    for n in np.flatnonzero(inlier & (sightings.confidence < UNSURE_CONFIDENCE)):
+        keep = inlier.copy()
+        keep[n] = False
+        if keep.sum() < 3:  # two bearings always meet: nothing to compare with
+            continue
+        moved, _ = refine(Hypothesis(-1, xy, compass.bias_deg, keep, float("nan")), sightings, p)
+        shift = moved - xy
+        if shift @ information @ shift > d2_95:
+            return (
+                f"it rests on {sightings.ids[n]}, which the filter names with only "
+                f"{sightings.confidence[n]:.0%} confidence: without it the estimate moves "
+                f"{np.hypot(*shift):.1f} m, outside its 95% region"
+            )
+    return None
 
 
 class RobustLocator(Locator):
     name = "robust"
     preference = 10  # the default before locate=joint (issue 17)
+    # 5: compass drift and heading error, recalibrated regions, the unsure-label check;
     # 4: soft visibility (detection likelihoods); 3: calibrated covariance, regions,
     # low_confidence; 2: own Cauchy least squares
-    version = 4
+    version = 5
     description = "position + one common compass bias: grid MSAC hypotheses, robust refinement"
     uses = ("site", "prior")
     settings = (
@@ -277,8 +325,24 @@ class RobustLocator(Locator):
             range="0..20",
         ),
         Setting(
+            "drift_prior_deg_per_s",
+            0.5,
+            "std of the compass's drift during the sweep (a fused heading follows the gyro, "
+            "whose bias turns it by a fraction of a degree a second); the refinement fits it; "
+            "0 fits none",
+            range=">=0",
+        ),
+        Setting(
+            "heading_error_prior_deg",
+            2.0,
+            "std of each of the sine and cosine of the phone's heading-dependent error (a "
+            "magnetometer's calibration residual, once per turn); the refinement fits it; 0 "
+            "fits none",
+            range=">=0",
+        ),
+        Setting(
             "uncertainty_sigma_deg",
-            3.46,
+            2.2,
             "the bearing noise the reported covariance assumes: calibrated so that its 68% "
             "region holds the truth 68% of the time on the tuning sets (docs/results.md)",
             range=">0",
@@ -310,31 +374,39 @@ class RobustLocator(Locator):
         best = grid_hypothesis(np.asarray(build.grid_xy, float), penalty, sightings, p)
         if best.inlier.sum() < p.min_inliers:
             return self._too_few_inliers(best, sightings, p)
-        xy, bias, inlier = self._refine_on_floor(site, build, best, penalty, sightings, p)
-        return self._result(site, xy, bias, inlier, sightings, build, p)
+        xy, compass, inlier = self._refine_on_floor(site, build, best, penalty, sightings, p)
+        return self._result(site, xy, compass, inlier, sightings, build, p)
 
     def _refine_on_floor(self, site, build, best, penalty, sightings, p):
         """Steps 2-3: refine, re-check the inliers, keep the estimate on the floor.
 
-        Returns (xy, bias, inliers the estimate was fitted to).
+        Returns (xy, CompassModel, inliers the estimate was fitted to).
         """
         hypothesis = best
+        compass = CompassModel.bias_only(
+            best.bias_deg, reference_time(sightings.t_s), p.compass_priors
+        )
         for _ in range(REFINE_ROUNDS):
-            xy, bias = refine(hypothesis, sightings, p)
+            xy, refined = refine(hypothesis, sightings, p)
             if not site.geometry.is_accessible(xy):
                 snapped, _ = snap_to_accessible(site, xy)
                 if np.hypot(*(snapped - xy)) > build.grid_step_m:
                     log.info("locate=robust: refinement left the floor; keeping %s", hypothesis.xy)
-                    return hypothesis.xy, hypothesis.bias_deg, hypothesis.inlier
+                    return hypothesis.xy, compass, hypothesis.inlier
                 xy = snapped
+            compass = refined
             cell = int(np.argmin(np.sum((build.grid_xy - xy) ** 2, axis=1)))
-            residual = wrap_deg(sightings.bearing_deg - bearings_deg(xy, sightings.xy) - bias)
+            residual = wrap_deg(
+                sightings.bearing_deg
+                - bearings_deg(xy, sightings.xy)
+                - compass.at(sightings.t_s, sightings.bearing_deg)
+            )
             inlier = residual**2 + penalty[cell] <= p.threshold_deg**2
             fitted = hypothesis.inlier
             if np.array_equal(inlier, fitted) or inlier.sum() < p.min_inliers:
                 break
-            hypothesis = Hypothesis(cell, xy, bias, inlier, float("nan"))
-        return xy, bias, fitted
+            hypothesis = Hypothesis(cell, xy, compass.bias_deg, inlier, float("nan"))
+        return xy, compass, fitted
 
     def _too_few_inliers(self, best, sightings, p) -> dict:
         return failure(
@@ -344,9 +416,11 @@ class RobustLocator(Locator):
             sightings,
         )
 
-    def _result(self, site, xy, bias, inlier, sightings, build, p) -> dict:
+    def _result(self, site, xy, compass, inlier, sightings, build, p) -> dict:
         covariance = None
-        jac = jacobian(xy, sightings.xy[inlier], p)
+        used = sightings.subset(inlier)
+        design = compass.priors.design(used.t_s - compass.t_ref_s, used.bearing_deg)
+        jac = jacobian(xy, used.xy, p, design)
         information = jac.T @ jac
         if np.linalg.cond(information) < 1e12:
             covariance = p.uncertainty_sigma_deg**2 * np.linalg.inv(information)[:2, :2]
@@ -358,24 +432,31 @@ class RobustLocator(Locator):
                 self.name, "the landmarks' geometry does not determine the position", sightings
             )
         error = wrap_deg(sightings.bearing_deg - bearings_deg(xy, sightings.xy))
-        used = sightings.subset(inlier)
         pairs = pair_indices(len(used))
         covisible = np.asarray(build.covisible, bool)[np.ix_(used.index, used.index)]
-        points, valid = pairwise_intersections(used.xy, used.bearing_deg - bias, pairs)
+        corrected = used.bearing_deg - compass.at(used.t_s, used.bearing_deg)
+        points, valid = pairwise_intersections(used.xy, corrected, pairs)
         _, weights = weighted_centre(points, valid, pair_weights(used.xy, covisible, pairs))
-        return location_result(
+        dof = p.region_prior_dof + max(int(inlier.sum()) - 2, 0)
+        result = location_result(
             self.name,
             sightings,
             xy,
             covariance,
-            wrap_deg(error - bias),
+            wrap_deg(error - compass.at(sightings.t_s, sightings.bearing_deg)),
             inlier,
             crb,
             intersection_records(used.ids, pairs, points, valid, weights),
-            compass_bias_deg=bias,
+            compass_bias_deg=compass.bias_deg,
             compass_errors_deg=error,
-            region_dof=p.region_prior_dof + max(int(inlier.sum()) - 2, 0),
+            region_dof=dof,
+            compass_model=compass.record(),
         )
+        d2_95 = result["regions"]["95"]["d2"]
+        result["low_confidence_reason"] = fragile_label(
+            xy, compass, inlier, sightings, covariance, d2_95, p
+        )
+        return result
 
 
 @hookimpl

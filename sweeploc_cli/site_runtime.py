@@ -43,6 +43,7 @@ _LOCATION_KEYS = (
     "crb_m",
     "compass_bias_deg",
     "compass_errors_deg",
+    "compass_model",
     "landmarks",
     "intersections",
     "method",
@@ -73,6 +74,7 @@ class Location:
     regions: dict[str, Any] | None = None  # the d2 bounds of the covariance's 68% and 95% regions
     low_confidence: bool | None = None  # a fix to take with care, and why (location_record.py)
     low_confidence_reason: str | None = None
+    compass_model: dict[str, Any] | None = None  # robust, joint: the fitted compass error terms
     # What the stages produced, for plots and for looking inside; not part of the JSON.
     artifacts: dict[str, Artifact] = field(default_factory=dict, repr=False, compare=False)
     video: Path | None = field(default=None, repr=False, compare=False)
@@ -108,6 +110,7 @@ class Location:
             crb_m=known["crb_m"],
             compass_bias_deg=known["compass_bias_deg"],
             compass_errors_deg=known["compass_errors_deg"],
+            compass_model=known["compass_model"],
             landmarks=list(known["landmarks"] or []),
             intersections=list(known["intersections"] or []),
             method=known["method"],

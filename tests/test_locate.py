@@ -395,8 +395,8 @@ def test_result_contract(tiny, locator):
     own = {"key_frame_labels"} if locator is JointLocator else set()
     assert set(json.loads(text)) == {
         "success", "reason", "xy_m", "uncertainty_m", "covariance_m2", "regions", "crb_m",
-        "compass_bias_deg", "compass_errors_deg", "landmarks", "intersections", "method",
-        "low_confidence", "low_confidence_reason", *own,
+        "compass_bias_deg", "compass_errors_deg", "compass_model", "landmarks", "intersections",
+        "method", "low_confidence", "low_confidence_reason", *own,
     }  # fmt: skip
     assert result["success"] and result["reason"] is None
     assert isinstance(result["low_confidence"], bool)
@@ -510,6 +510,75 @@ def test_a_fix_on_three_landmarks_and_a_fitted_bias_is_marked_low_confidence(tin
              "covariance_m2": [[0.2, 0.0], [0.0, 0.1]], "regions": regions(6.0)}  # fmt: skip
     assert with_confidence(tight)["low_confidence"] is False
     assert with_confidence({**tight, "compass_bias_deg": 1.5})["low_confidence"] is True
+
+
+def test_a_fix_that_rests_on_a_label_the_filter_doubts_is_marked_low_confidence(square):
+    """Issue 17: four bearings, one of them 10 degrees off. When the filter gives that label
+    30%, dropping it moves the estimate outside its own 95% region, so the fix says so; the
+    same bearings with a sure label are taken as they are."""
+    site, build = square
+    truth = np.array([10.0, 10.0])
+    observations = observe(build, truth, ["b4", "b5", "b3", "b7"], bias=3.0)
+    observations[3]["bearing_deg"] += 10.0
+    for observation in observations:
+        observation["confidence"] = 0.95
+    sure = RobustLocator().locate(site, build, observations)
+    assert sure["success"] and sure["low_confidence"] is False
+    observations[3]["confidence"] = 0.3
+    doubted = RobustLocator().locate(site, build, observations)
+    assert doubted["low_confidence"] is True
+    assert doubted["low_confidence_reason"].startswith(
+        "it rests on b7, which the filter names with only 30% confidence"
+    )
+    assert doubted["xy_m"] == sure["xy_m"]  # the check states doubt; it does not move the fix
+
+
+def test_robust_fits_the_compass_drift_and_heading_error(square):
+    """Bearings with a bias, a drift of 0.8 deg/s and a once-per-turn heading error: the
+    compass terms recover them and the position; a bias alone cannot. (Near a corner: from the
+    hall's centre, where every board is about as far, a shift of the position changes the
+    bearings by a once-per-turn sinusoid too, and only the priors tell the two apart.)"""
+    site, build = square
+    truth = np.array([14.0, 5.0])
+    ids = ["b0", "b1", "b2", "b3", "b4", "b5", "b6", "b7"]
+    observations = observe(build, truth, ids)
+    for n, observation in enumerate(observations):
+        t, bearing = 0.9 * n, observation["bearing_deg"]
+        rad = np.radians(bearing)
+        observation["t_s"] = t
+        observation["bearing_deg"] = (
+            bearing + 6.0 + 0.8 * (t - 3.15) + 2.5 * np.sin(rad) - 1.5 * np.cos(rad)
+        )
+    # Exact bearings: wide priors, so that they do not pull the terms towards 0.
+    wide = {"sigma_deg": 0.3, "drift_prior_deg_per_s": 5.0, "heading_error_prior_deg": 20.0}
+    fitted = RobustLocator(wide).locate(site, build, observations)
+    model = fitted["compass_model"]
+    assert error_m(fitted, truth) < 0.05
+    assert model["bias_deg"] == pytest.approx(6.0, abs=0.2)
+    assert model["t_ref_s"] == pytest.approx(3.15)
+    assert model["drift_deg_per_s"] == pytest.approx(0.8, abs=0.1)
+    assert model["heading_sin_deg"] == pytest.approx(2.5, abs=0.3)
+    assert model["heading_cos_deg"] == pytest.approx(-1.5, abs=0.3)
+    bias_only = {"sigma_deg": 0.3, "drift_prior_deg_per_s": 0, "heading_error_prior_deg": 0}
+    plain = RobustLocator(bias_only).locate(site, build, observations)
+    assert plain["compass_model"]["drift_deg_per_s"] is None
+    assert error_m(plain, truth) > 5 * error_m(fitted, truth)
+
+
+def test_compass_terms_design_and_prior_weights():
+    from sweeploc_cli.stagekit.compass_terms import CompassModel, CompassPriors
+
+    priors = CompassPriors(10.0, 0.5, 2.0)
+    design = priors.design([-1.0, 2.0], [90.0, 0.0])
+    assert design == pytest.approx(np.array([[1, -1, 1, 0], [1, 2, 0, 1]]), abs=1e-12)
+    assert priors.scales(4.0) == pytest.approx([0.4, 8.0, 2.0, 2.0])
+    model = CompassModel(np.array([3.0, 0.5, 1.0, -2.0]), 1.0, priors)
+    assert model.at([3.0], [90.0]) == pytest.approx([3.0 + 1.0 + 1.0])
+    bias = CompassPriors(10.0)
+    assert bias.count == 1 and bias.design([5.0], [30.0]).shape == (1, 1)
+    record = CompassModel.bias_only(-2.0, 0.5, bias).record()
+    assert record == {"bias_deg": -2.0, "t_ref_s": 0.5, "drift_deg_per_s": None,
+                      "heading_sin_deg": None, "heading_cos_deg": None}  # fmt: skip
 
 
 def test_the_floor_cuts_the_stated_uncertainty(tiny):

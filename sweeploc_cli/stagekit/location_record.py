@@ -51,6 +51,7 @@ def failure(method: str, reason: str, sightings: Sightings | None = None) -> dic
         "crb_m": None,
         "compass_bias_deg": None,
         "compass_errors_deg": None,
+        "compass_model": None,
         "landmarks": landmarks,
         "intersections": [],
         "method": method,
@@ -98,6 +99,7 @@ def location_result(
     compass_bias_deg: float | None = None,
     compass_errors_deg: np.ndarray | None = None,
     region_dof: float | None = None,
+    compass_model: dict | None = None,
 ) -> dict:
     """A successful localization as location.json's dict (finite, rounded numbers);
     region_dof: the degrees of freedom of its error model's regions (None: Gaussian)."""
@@ -124,6 +126,9 @@ def location_result(
         "crb_m": _num(crb_m),
         "compass_bias_deg": _num(compass_bias_deg),
         "compass_errors_deg": errors,
+        "compass_model": None
+        if compass_model is None
+        else {k: None if v is None else _num(v) for k, v in compass_model.items()},
         "landmarks": landmarks,
         "intersections": intersections,
         "method": method,
@@ -182,7 +187,8 @@ def with_confidence(location: dict) -> dict:
     """location.json's dict with `low_confidence` and its reason: a fix that rests on two
     landmarks only (nothing cross-checks them), on three when it also fitted a compass bias
     (three bearings fix x, y and the bias exactly), that states no uncertainty, or whose 95%
-    region reaches farther than LOW_CONFIDENCE_REACH_M (None for a failed localization)."""
+    region reaches farther than LOW_CONFIDENCE_REACH_M; else the locator's own reason, if it
+    gave one in `low_confidence_reason` (None for a failed localization)."""
     reason = None
     if location.get("success"):
         inliers = sum(1 for lm in location.get("landmarks", []) if lm.get("inlier", True))
@@ -203,5 +209,7 @@ def with_confidence(location: dict) -> dict:
             reason = "it states no uncertainty"
         elif reach > LOW_CONFIDENCE_REACH_M:
             reason = f"its 95% region reaches {reach:.1f} m from the estimate"
+        else:
+            reason = location.get("low_confidence_reason")
     low = None if not location.get("success") else reason is not None
     return {**location, "low_confidence": low, "low_confidence_reason": reason}

@@ -42,7 +42,7 @@ def main() -> None:
     survey_folder = sorted(folder.glob("survey-*"))[-1]
     ids = [lm.id for lm in site.landmarks]
     survey = SurveyData.load(survey_folder, ids)
-    params = {**DEFAULT_PARAMS, "locator_epochs": 1, "classifier_epochs": 2}
+    params = {**DEFAULT_PARAMS, "locator_epochs": 1, "classifier_steps": 40}
     data = cnn_train.prepare_images(
         list(survey.images), params["reference_width"], params["work_width"]
     )

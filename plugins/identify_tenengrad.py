@@ -2,8 +2,9 @@
 
 For each sequence: the Tenengrad sharpness of every ROI (eq. 2-4, Sobel on the real frame),
 the sequence's landmark probabilities eta (eq. 5-6) with sharpness weights normalised to sum
-to one, the key frame (ROI centre nearest the image centre) and the bearing there: the compass
-heading at the frame time plus the ROI centre's angle off the optical axis.
+to one, the key frame (ROI centre nearest the image centre) and the bearing: each ROI's compass
+heading at its frame time plus its centre's angle off the optical axis, averaged over the
+ROIs within `bearing_window_deg` of the axis.
 
 Why the weights are normalised (see docs/stages.md): raw Tenengrad values are in the
 hundreds to thousands, so eq. 6 with raw weights makes every softmax in eq. 5 one-hot. With
@@ -37,7 +38,7 @@ class TenengradIdentifier(Stage):
     kind = "identify"
     name = "tenengrad"
     preference = 10  # the default
-    version = 4
+    version = 5  # 5: the bearing averaged over the ROIs near the optical axis
     description = "sharpness-weighted landmark probabilities, key frame and bearing per sequence"
     uses = ("video", "compass", "camera")
     settings = (
@@ -49,6 +50,14 @@ class TenengradIdentifier(Stage):
             range=">=0",
         ),
         Setting("min_rois", 2, "shorter sequences are too weak to identify", range=">=1"),
+        Setting(
+            "bearing_window_deg",
+            20.0,
+            "the bearing is the mean over the sequence's ROIs whose centre is within this angle "
+            "of the optical axis (and not cut by the image edge), each its frame's heading plus "
+            "its offset; 0: the key frame's alone",
+            range="0..90",
+        ),
         Setting("drop_border_keyframes", True, "a box cut by the image edge has a biased centre"),
         Setting(
             "rescore", True, "score tracked ROIs with the detector's classify (when it has one)"
@@ -100,6 +109,7 @@ class TenengradIdentifier(Stage):
                 ctx.compass.heading_at(np.array([t_s]), smooth_s=self.conf["compass_smooth_s"])[0]
             )
             offset = math.degrees(math.atan2(kx + kw / 2 - ctx.camera.cx, ctx.camera.focal_px))
+            bearing, frames = self._window_bearing(ctx, arrays, rows, heading + offset)
             top = np.argsort(eta)[::-1][:3]
             observations.append(
                 {
@@ -108,7 +118,8 @@ class TenengradIdentifier(Stage):
                     "t_s": round(t_s, 4),
                     "heading_deg": round(heading % 360, 3),
                     "offset_deg": round(offset, 3),
-                    "bearing_deg": round((heading + offset) % 360, 3),
+                    "bearing_deg": round(bearing % 360, 3),
+                    "bearing_frames": frames,
                     "box_xywh": [round(float(v), 1) for v in (kx, ky, kw, kh)],
                     "roi_count": int(len(rows)),
                     "sharpness_key": round(float(sharpness[key]), 2),
@@ -136,6 +147,36 @@ class TenengradIdentifier(Stage):
             },
             arrays={"eta": eta_array, "sharpness": sharpness.astype(np.float32)},
         )
+
+    def _window_bearing(self, ctx, arrays, rows, key_bearing: float) -> tuple[float, int]:
+        """(bearing, ROIs averaged): the circular mean of the bearings of the sequence's ROIs
+        near the optical axis, or the key frame's when none is. Averaging the frames in which a
+        board crosses the middle lowers the box-centre and compass noise of a single frame (on
+        tuning set fp191 the median residual against the truth fell from 0.72 to 0.51
+        degrees; docs/stages.md#identify)."""
+        window = float(self.conf["bearing_window_deg"])
+        if window <= 0:
+            return key_bearing, 1
+        boxes = arrays["box_xywh"][rows].astype(float)
+        width = ctx.camera.width
+        inside = (boxes[:, 0] > 1) & (boxes[:, 0] + boxes[:, 2] < width - 1)
+        bearings, offsets = _bearings_of_rois(
+            ctx, boxes, arrays["frame_index"][rows], float(self.conf["compass_smooth_s"])
+        )
+        near = inside & (np.abs(offsets) <= window)
+        if not near.any():
+            return key_bearing, 1
+        spread = (bearings[near] - key_bearing + 180.0) % 360.0 - 180.0
+        return key_bearing + float(np.mean(spread)), int(near.sum())
+
+
+def _bearings_of_rois(ctx, boxes: np.ndarray, frames: np.ndarray, smooth_s: float):
+    """(bearing, offset off the optical axis) in degrees of each ROI: its frame's compass
+    heading plus the angle of its centre."""
+    headings = ctx.compass.heading_at(np.asarray(ctx.video.frame_time(frames), float), smooth_s)
+    centres = boxes[:, 0] + boxes[:, 2] / 2
+    offsets = np.degrees(np.arctan2(centres - ctx.camera.cx, ctx.camera.focal_px))
+    return headings + offsets, offsets
 
 
 def _sweep_angles(ctx, bearings_deg, direction: str) -> np.ndarray:

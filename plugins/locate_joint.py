@@ -20,8 +20,9 @@ floor plan picks each sighting's label:
    bias-free lower bound.
 3. The best cell's labels: each sighting's cheapest candidate below T^2; one board cannot be
    at two bearings more than REPEAT_GAP_DEG apart, so the costlier claim takes its next label.
-4. From there robust's steps and settings: Cauchy refinement on the inliers, staying on the
-   floor, the calibrated covariance and regions.
+4. From there robust's steps and settings: Cauchy refinement on the inliers (with the
+   compass's drift and heading error), staying on the floor, the calibrated covariance and
+   regions, and the check of labels the filter doubts.
 
 location.json's `landmarks` hold the labels joint chose; `key_frame_labels` gives each key
 frame's (null for an outlier), and eval scores identification on them.

@@ -28,7 +28,7 @@ TINY_PARAMS = {
     "locator_batch": 2,
     "locator_width": 8,
     "classifier_width": 8,
-    "classifier_epochs": 1,
+    "classifier_steps": 1,
     "classifier_batch": 16,
 }
 

@@ -68,3 +68,40 @@ def test_fragments_of_one_board_are_joined_but_different_boards_are_not():
         np.array([0, 1]), np.array([3, 3]), boxes[:2], np.array([40.0, 40.1]), 2.0
     )
     assert overlapping[0] != overlapping[1]  # two boxes in one frame are two boards
+
+
+def test_the_bearing_averages_the_rois_near_the_optical_axis():
+    """A board at bearing 121 seen while the camera turns at 30 deg/s: each ROI's heading plus
+    offset is its bearing, here with +-1 degree of box error that alternates frame by frame.
+    The window's mean cancels it; a box cut by the image edge (its centre is biased) and boxes
+    beyond the window are left out; a window of 0 is the key frame's bearing alone."""
+    from types import SimpleNamespace
+
+    from sweeploc_plugins.identify_tenengrad import TenengradIdentifier
+
+    focal, cx, width = 692.8, 399.5, 800
+    ctx = SimpleNamespace(
+        video=SimpleNamespace(frame_time=lambda f: np.asarray(f, float) / 30.0),
+        compass=SimpleNamespace(heading_at=lambda t, smooth_s=0.2: 100.0 + 30.0 * np.asarray(t)),
+        camera=SimpleNamespace(cx=cx, focal_px=focal, width=width),
+    )
+    frames = np.arange(0, 40)
+    headings = 100.0 + frames  # 30 deg/s at 30 fps
+    error = np.where(frames % 2 == 0, 1.0, -1.0)
+    offsets = 121.0 - headings + error
+    centres = cx + focal * np.tan(np.radians(offsets))
+    boxes = np.stack([centres - 20, np.full(40, 200.0), np.full(40, 40.0), np.full(40, 30.0)], 1)
+    boxes[21, 0] = 0.0  # cut by the left edge (only its box, not its bearing, matters here)
+    arrays = {"box_xywh": boxes, "frame_index": frames}
+    rows = np.arange(40)
+    key = int(np.argmin(np.abs(offsets)))  # frame 21: offset 0 from the truth, +/-1 error
+    key_bearing = headings[key] + offsets[key]
+    stage = TenengradIdentifier({"bearing_window_deg": 9.5})
+    bearing, used = stage._window_bearing(ctx, arrays, rows, float(key_bearing))
+    near = (np.abs(offsets) <= 9.5) & (boxes[:, 0] > 1)
+    assert used == int(near.sum()) and not near[21]
+    assert abs(bearing - 121.0) < abs(key_bearing - 121.0) / 5
+    alone = TenengradIdentifier({"bearing_window_deg": 0.0})._window_bearing(
+        ctx, arrays, rows, float(key_bearing)
+    )
+    assert alone == (key_bearing, 1)

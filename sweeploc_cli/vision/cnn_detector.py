@@ -55,7 +55,11 @@ DEFAULT_PARAMS = {
     "negative_min_score": 0.2,  # locator boxes kept as hard negatives for the classifier
     "classifier_width": 20,
     "classifier_blocks": [1, 1, 1, 1],  # 3x3 convs per stage (widths w, 2w, 4w, 8w)
-    "classifier_epochs": 30,
+    # Optimizer steps, not epochs: an epoch is one pass over the survey's boxes, so a survey
+    # with fewer boxes per landmark (the mall's 19 against the food plaza's 33) got half the
+    # training at 30 epochs, and its crops were classified 80% right against 91% at 1,100
+    # steps (docs/detector-cnn.md).
+    "classifier_steps": 1100,
     "classifier_batch": 128,
     "classifier_lr": 3e-3,
     "weight_decay": 5e-4,

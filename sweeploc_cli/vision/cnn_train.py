@@ -321,9 +321,11 @@ def train_classifier(
     model = CropClassifier(
         num_landmarks + 1, params["classifier_width"], params["classifier_blocks"]
     ).to(device, memory_format=torch.channels_last)
-    epochs, batch = int(params["classifier_epochs"]), int(params["classifier_batch"])
+    batch = int(params["classifier_batch"])
     per_epoch = len(_samples(data, negatives, np.random.default_rng(0), params["background_share"]))
     steps = max(1, math.ceil(per_epoch / batch))
+    # Whole epochs (the unit the losses are reported in) adding up to classifier_steps.
+    epochs = max(1, round(int(params["classifier_steps"]) / steps))
     optimizer = torch.optim.AdamW(
         model.parameters(), params["classifier_lr"], weight_decay=params["weight_decay"]
     )

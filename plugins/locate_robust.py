@@ -76,7 +76,7 @@ class RobustParams:
     threshold_deg: float
     min_inliers: int
     dilation_cells: int
-    uncertainty_sigma_deg: float = 2.2
+    uncertainty_sigma_deg: float = 1.8
     region_prior_dof: float = 3.0
     drift_prior_deg_per_s: float = 0.0  # 0: no drift term
     heading_error_prior_deg: float = 0.0  # 0: no heading sinusoid
@@ -342,7 +342,7 @@ class RobustLocator(Locator):
         ),
         Setting(
             "uncertainty_sigma_deg",
-            2.2,
+            1.8,
             "the bearing noise the reported covariance assumes: calibrated so that its 68% "
             "region holds the truth 68% of the time on the tuning sets (docs/results.md)",
             range=">0",

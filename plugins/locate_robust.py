@@ -78,8 +78,8 @@ class RobustParams:
     dilation_cells: int
     uncertainty_sigma_deg: float = 1.8
     region_prior_dof: float = 3.0
-    drift_prior_deg_per_s: float = 0.0  # 0: no drift term
-    heading_error_prior_deg: float = 0.0  # 0: no heading sinusoid
+    drift_prior_deg_per_s: float = 0.5  # 0: no drift term
+    heading_error_prior_deg: float = 2.0  # 0: no heading sinusoid
 
     @classmethod
     def from_conf(cls, conf: dict) -> RobustParams:
@@ -299,7 +299,10 @@ class RobustLocator(Locator):
     # 4: soft visibility (detection likelihoods); 3: calibrated covariance, regions,
     # low_confidence; 2: own Cauchy least squares
     version = 5
-    description = "position + one common compass bias: grid MSAC hypotheses, robust refinement"
+    description = (
+        "position + the compass's bias (and drift, heading error): grid MSAC hypotheses, "
+        "robust refinement"
+    )
     uses = ("site", "prior")
     settings = (
         Setting(

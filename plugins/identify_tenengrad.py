@@ -95,11 +95,12 @@ class TenengradIdentifier(Stage):
                 continue
             boxes = arrays["box_xywh"][rows].astype(float)
             centres = boxes[:, :2] + boxes[:, 2:] / 2
-            key = rows[
+            key_row = int(
                 np.argmin(np.hypot(centres[:, 0] - ctx.camera.cx, centres[:, 1] - ctx.camera.cy))
-            ]
+            )
+            key = rows[key_row]
             kx, ky, kw, kh = arrays["box_xywh"][key].astype(float)
-            if self.conf["drop_border_keyframes"] and (kx <= 1 or kx + kw >= width - 1):
+            if self.conf["drop_border_keyframes"] and not _inside_frame(boxes[[key_row]], width)[0]:
                 continue
             scored = rows if detector is None else np.intersect1d(rows, chosen)
             eta = _eta(probs[scored], sharpness[scored], self.conf["combine"])
@@ -158,8 +159,7 @@ class TenengradIdentifier(Stage):
         if window <= 0:
             return key_bearing, 1
         boxes = arrays["box_xywh"][rows].astype(float)
-        width = ctx.camera.width
-        inside = (boxes[:, 0] > 1) & (boxes[:, 0] + boxes[:, 2] < width - 1)
+        inside = _inside_frame(boxes, ctx.camera.width)
         bearings, offsets = _bearings_of_rois(
             ctx, boxes, arrays["frame_index"][rows], float(self.conf["compass_smooth_s"])
         )
@@ -168,6 +168,11 @@ class TenengradIdentifier(Stage):
             return key_bearing, 1
         spread = (bearings[near] - key_bearing + 180.0) % 360.0 - 180.0
         return key_bearing + float(np.mean(spread)), int(near.sum())
+
+
+def _inside_frame(boxes: np.ndarray, width: int) -> np.ndarray:
+    """(N,) the boxes not cut by the left or right image edge (a cut box's centre is biased)."""
+    return (boxes[:, 0] > 1) & (boxes[:, 0] + boxes[:, 2] < width - 1)
 
 
 def _bearings_of_rois(ctx, boxes: np.ndarray, frames: np.ndarray, smooth_s: float):
@@ -202,8 +207,7 @@ def tenengrad(gray: np.ndarray) -> float:
 
 def _rows_to_classify(arrays, width: int, max_rois: int) -> np.ndarray:
     """Up to max_rois rows per sequence, spread evenly, preferring boxes inside the frame."""
-    boxes = arrays["box_xywh"]
-    inside = (boxes[:, 0] > 1) & (boxes[:, 0] + boxes[:, 2] < width - 1)
+    inside = _inside_frame(arrays["box_xywh"], width)
     chosen = []
     for seq in np.unique(arrays["sequence"]):
         rows = np.flatnonzero(arrays["sequence"] == seq)

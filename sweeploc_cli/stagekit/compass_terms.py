@@ -25,8 +25,18 @@ class CompassPriors:
     heading_deg: float = 0.0
 
     @property
+    def stds(self) -> list[float]:
+        """Each term's prior std, in the terms' order."""
+        stds = [self.bias_deg]
+        if self.drift_deg_per_s > 0:
+            stds.append(self.drift_deg_per_s)
+        if self.heading_deg > 0:
+            stds += [self.heading_deg] * 2
+        return stds
+
+    @property
     def count(self) -> int:
-        return 1 + (self.drift_deg_per_s > 0) + 2 * (self.heading_deg > 0)
+        return len(self.stds)
 
     def design(self, dt_s, bearing_deg) -> np.ndarray:
         """(N, count): the terms' coefficients for readings dt_s from t_ref at bearing_deg."""
@@ -41,12 +51,7 @@ class CompassPriors:
 
     def scales(self, sigma_deg: float) -> np.ndarray:
         """(count,) sigma / each term's prior std: the weight of its prior's residual."""
-        stds = [self.bias_deg]
-        if self.drift_deg_per_s > 0:
-            stds.append(self.drift_deg_per_s)
-        if self.heading_deg > 0:
-            stds += [self.heading_deg] * 2
-        return sigma_deg / np.array(stds, float)
+        return sigma_deg / np.array(self.stds, float)
 
 
 @dataclass(frozen=True)

@@ -38,7 +38,8 @@ class TenengradIdentifier(Stage):
     kind = "identify"
     name = "tenengrad"
     preference = 10  # the default
-    version = 5  # 5: the bearing averaged over the ROIs near the optical axis
+    version = 6  # 6: sweep order across a turn from the time; 5: the bearing averaged over the
+    # ROIs near the optical axis
     description = "sharpness-weighted landmark probabilities, key frame and bearing per sequence"
     uses = ("video", "compass", "camera")
     settings = (
@@ -130,7 +131,12 @@ class TenengradIdentifier(Stage):
             etas.append(eta)
         duration = ctx.video.last_frame_s
         direction = ctx.compass.direction(0.0, duration)
-        angles = _sweep_angles(ctx, [o["bearing_deg"] for o in observations], direction)
+        angles = _sweep_angles(
+            ctx,
+            [o["bearing_deg"] for o in observations],
+            [o["t_s"] for o in observations],
+            direction,
+        )
         # The HMM's transitions are defined by the order of rotation (paper 5.2), so the
         # observations go in that order, which is not always key-frame time order.
         order = np.lexsort(([o["t_s"] for o in observations], angles))
@@ -184,16 +190,30 @@ def _bearings_of_rois(ctx, boxes: np.ndarray, frames: np.ndarray, smooth_s: floa
     return headings + offsets, offsets
 
 
-def _sweep_angles(ctx, bearings_deg, direction: str) -> np.ndarray:
-    """How far the sweep had turned when each bearing was met, from the first frame's edge."""
+def _sweep_angles(ctx, bearings_deg, times_s, direction: str) -> np.ndarray:
+    """How far the sweep had turned when each bearing was met, from the first frame's edge.
+
+    The bearing gives the angle up to whole turns. A sweep whose view spans more than a turn
+    (a 350-degree sweep with a 60-degree lens spans 410) meets the boards it started on a
+    second time at its end, so the whole turns come from the key frame's time: the compass's
+    unwrapped turn by then. Without it those boards sorted first, out of the order they were
+    seen in, and the HMM and the found sequence put them there.
+    """
     if not bearings_deg:
         return np.zeros(0)
-    start = float(ctx.compass.heading_at(np.array([0.0]))[0])
+    compass = ctx.compass
+    start = float(compass.heading_at(np.array([0.0]))[0])
     half_view = ctx.camera.hfov_deg / 2 + 5.0  # boards already in the first frame come first
     bearings = np.asarray(bearings_deg, float)
-    if direction == "cw":
-        return np.mod(bearings - (start - half_view), 360.0)
-    return np.mod((start + half_view) - bearings, 360.0)
+    sign = 1.0 if direction == "cw" else -1.0
+    angles = np.mod(sign * (bearings - start) + half_view, 360.0)
+    # The turn the view's edge had made at each key frame, unwrapped (the compass's own
+    # readings are), plus the half view: where a board at the optical axis would lie.
+    times = np.clip(np.asarray(times_s, float), compass.t_s[0], compass.t_s[-1])
+    unwrapped = np.interp(times, compass.t_s, compass.heading_deg)
+    at_start = float(np.interp(0.0, compass.t_s, compass.heading_deg))
+    expected = sign * (unwrapped - at_start) + half_view
+    return angles + 360.0 * np.round((expected - angles) / 360.0)
 
 
 def tenengrad(gray: np.ndarray) -> float:

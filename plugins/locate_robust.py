@@ -25,6 +25,11 @@ any position consistent.
    little checks its landmarks. CRB of the inliers at the estimate.
 5. An inlier the filter is unsure of, whose removal moves the estimate out of that 95%
    region, makes the fix low-confidence (`fragile_label`).
+6. A fix is refused when the filter's confidences in its inliers make it unlikely that at
+   least two of them are named right (`min_two_right_probability`): two right labels are the
+   least that fixes a position, and a sweep with no board in range can still give several
+   detections (ceiling lights, far shop fronts) that identify names with a flat distribution
+   and that happen to fit one compass bias.
 
 location.json: compass_bias_deg is b, compass_model every term; compass_errors_deg is each
 landmark's total error (observed minus predicted bearing: the compass error plus its
@@ -80,6 +85,7 @@ class RobustParams:
     region_prior_dof: float = 3.0
     drift_prior_deg_per_s: float = 0.5  # 0: no drift term
     heading_error_prior_deg: float = 2.0  # 0: no heading sinusoid
+    min_two_right_probability: float = 0.5  # 0: never refuse for unsure labels
 
     @classmethod
     def from_conf(cls, conf: dict) -> RobustParams:
@@ -93,6 +99,7 @@ class RobustParams:
             float(conf["region_prior_dof"]),
             float(conf["drift_prior_deg_per_s"]),
             float(conf["heading_error_prior_deg"]),
+            float(conf["min_two_right_probability"]),
         )
         if params.sigma_deg <= 0 or params.bias_prior_deg <= 0 or params.threshold_deg <= 0:
             raise ValueError("sigma_deg, bias_prior_deg and inlier_threshold_deg must be > 0")
@@ -104,6 +111,8 @@ class RobustParams:
             raise ValueError("uncertainty_sigma_deg and region_prior_dof must be > 0")
         if not (params.drift_prior_deg_per_s >= 0 and params.heading_error_prior_deg >= 0):
             raise ValueError("drift_prior_deg_per_s and heading_error_prior_deg must be >= 0")
+        if not 0 <= params.min_two_right_probability < 1:
+            raise ValueError("min_two_right_probability must be in [0, 1)")
         return params
 
     @property
@@ -271,6 +280,15 @@ def jacobian(xy, landmark_xy, p: RobustParams, design: np.ndarray) -> np.ndarray
     return jac
 
 
+def chance_two_right(confidences) -> float:
+    """P(at least two of these labels are right), each right with its confidence, independently
+    (the Poisson-binomial distribution: no library has it, and it is a running convolution)."""
+    counts = np.array([1.0])  # counts[k]: P(k right so far)
+    for c in np.clip(np.asarray(confidences, float), 0.0, 1.0):
+        counts = np.convolve(counts, [1.0 - c, c])
+    return float(counts[2:].sum())
+
+
 def fragile_label(xy, compass, inlier, sightings, covariance, d2_95, p) -> str | None:
     """Why the fix rests on a landmark the filter is unsure of, or None: for each inlier
     whose confidence is below UNSURE_CONFIDENCE, the estimate refitted without it; if that
@@ -358,6 +376,13 @@ class RobustLocator(Locator):
             "region (calibrated with uncertainty_sigma_deg)",
             range=">0",
         ),
+        Setting(
+            "min_two_right_probability",
+            0.5,
+            "refuse a fix unless the filter's confidences in its inliers give at least this "
+            "probability that two of them are named right (0: never refuse for this)",
+            range="0..0.999",
+        ),
     )
 
     def landmarks_needed(self) -> int:
@@ -420,6 +445,18 @@ class RobustLocator(Locator):
         )
 
     def _result(self, site, xy, compass, inlier, sightings, build, p) -> dict:
+        chance = chance_two_right(sightings.confidence[inlier])
+        if chance < p.min_two_right_probability:
+            used = sightings.subset(inlier)
+            names = ", ".join(
+                f"{i} {c:.0%}" for i, c in zip(used.ids, used.confidence, strict=True)
+            )
+            return failure(
+                self.name,
+                "the landmarks that fit one position are ones the filter doubts: the chance "
+                f"that at least two of them are named right is {chance:.0%} ({names})",
+                sightings,
+            )
         covariance = None
         used = sightings.subset(inlier)
         design = compass.priors.design(used.t_s - compass.t_ref_s, used.bearing_deg)

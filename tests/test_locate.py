@@ -799,3 +799,32 @@ def test_joint_reports_the_filters_confidence_in_the_labels_it_chose(tiny):
     result = JointLocator().run(StageContext(site=site, build=build), upstream).data
     # level_choice scores a level by these confidences, tuned on the filter's
     assert [lm["confidence"] for lm in result["landmarks"]] == pytest.approx([0.95] * 3)
+
+
+def test_a_fix_on_labels_the_filter_doubts_is_refused(square):
+    """Issue 17 (tuning set ml173, q036): no board in range, ceiling lights detected, each named
+    with a flat distribution, and four of them fit one compass bias by chance. The chance that
+    at least two of four labels at 20% are right is 18%: refused, with the reason. The same
+    bearings with sure labels localize, and setting 0 switches the check off."""
+    from sweeploc_plugins.locate_robust import chance_two_right
+
+    assert chance_two_right([0.2] * 4) == pytest.approx(1 - 0.8**4 - 4 * 0.2 * 0.8**3)
+    assert chance_two_right([0.9, 0.9]) == pytest.approx(0.81)
+    assert chance_two_right([1.0]) == 0.0
+    site, build = square
+    truth = np.array([10.0, 10.0])
+    observations = observe(build, truth, ["b4", "b5", "b3", "b7"], bias=3.0)
+    for observation in observations:
+        observation["confidence"] = 0.2
+    doubted = RobustLocator().locate(site, build, observations)
+    assert not doubted["success"] and doubted["low_confidence"] is None
+    assert doubted["reason"].startswith(
+        "the landmarks that fit one position are ones the filter doubts: the chance that at "
+        "least two of them are named right is 18% (b4 20%, "
+    )
+    assert RobustLocator({"min_two_right_probability": 0.0}).locate(site, build, observations)[
+        "success"
+    ]
+    for observation in observations:
+        observation["confidence"] = 0.9
+    assert RobustLocator().locate(site, build, observations)["success"]

@@ -105,3 +105,26 @@ def test_the_bearing_averages_the_rois_near_the_optical_axis():
         ctx, arrays, rows, float(key_bearing)
     )
     assert alone == (key_bearing, 1)
+
+
+def test_a_sweep_whose_view_spans_more_than_a_turn_orders_its_last_boards_last():
+    """Issue 17 (tuning set ml183, q007): a 350-degree clockwise sweep with a 60-degree lens
+    meets the board it started on again at its end. Its bearing alone sorts that second
+    sighting first; the compass's unwrapped turn by the key frame's time puts it last, and a
+    board seen at the start keeps its place."""
+    from types import SimpleNamespace
+
+    from sweeploc_cli.models.compass import CompassTrack
+    from sweeploc_plugins.identify_tenengrad import _sweep_angles
+
+    t = np.linspace(0.0, 7.0, 71)
+    compass = CompassTrack(t, np.mod(20.0 + 50.0 * t, 360.0))  # 350 degrees in 7 s
+    ctx = SimpleNamespace(compass=compass, camera=SimpleNamespace(hfov_deg=60.0))
+    # The same board (bearing 355) at the left edge of the first frame and centred at 6.7 s;
+    # another board (bearing 100) centred at 1.6 s.
+    angles = _sweep_angles(ctx, [355.0, 100.0, 355.0], [0.0, 1.6, 6.7], "cw")
+    assert list(np.round(angles, 3)) == [10.0, 115.0, 370.0]
+    backwards = CompassTrack(t, np.mod(20.0 - 50.0 * t, 360.0))
+    ccw = SimpleNamespace(compass=backwards, camera=ctx.camera)
+    angles = _sweep_angles(ccw, [45.0, 300.0, 45.0], [0.0, 1.6, 6.7], "ccw")
+    assert list(np.round(angles)) == [10.0, 115.0, 370.0]

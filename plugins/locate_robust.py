@@ -17,7 +17,9 @@ any position consistent.
 2. Refine (x, y) and the compass terms from the best cell with a Cauchy-loss least squares on
    the inliers plus the priors' residuals; re-check the inliers at the refined point.
 3. Stay on the accessible floor: a refined point less than a grid step off it is moved onto
-   it; farther off, the previous estimate (at first the best cell) is kept.
+   it; farther off, or within NEAR_BOARD_M of one of its landmarks (where that landmark's
+   bearing is singular: any residual is free), the previous estimate (at first the best
+   cell) is kept.
 4. Covariance s^2 (J^T J)^-1 at the solution, s the calibrated `uncertainty_sigma_deg`, cut
    to the floor (the Gaussian's part in walls and solids dropped); its 68% and 95% regions
    are those of a 2-D Student t with `region_prior_dof` + n - 2 degrees of freedom (n inliers
@@ -71,6 +73,9 @@ log = logging.getLogger(__name__)
 
 UNSURE_CONFIDENCE = 0.5  # a label the filter gives less than this is checked for influence
 REFINE_ROUNDS = 3  # refine, re-check inliers, refine again while the inlier set changes
+# Nobody reads a board's bearing from under it: a refinement that ends this close to one of its
+# landmarks has found the bearing's singularity there (any residual is free), not the user.
+NEAR_BOARD_M = 1.0
 BOUND_CHUNK = 2048  # cells scored at a time once the branch and bound passes the first set
 
 
@@ -313,10 +318,11 @@ def fragile_label(xy, compass, inlier, sightings, covariance, d2_95, p) -> str |
 class RobustLocator(Locator):
     name = "robust"
     preference = 10  # the default before locate=joint (issue 17)
+    # 6: refuses fixes on doubted labels, keeps the grid estimate at a landmark's singularity;
     # 5: compass drift and heading error, recalibrated regions, the unsure-label check;
     # 4: soft visibility (detection likelihoods); 3: calibrated covariance, regions,
     # low_confidence; 2: own Cauchy least squares
-    version = 5
+    version = 6
     description = (
         "position + the compass's bias (and drift, heading error): grid MSAC hypotheses, "
         "robust refinement"
@@ -422,6 +428,9 @@ class RobustLocator(Locator):
                     log.info("locate=robust: refinement left the floor; keeping %s", hypothesis.xy)
                     return hypothesis.xy, compass, hypothesis.inlier
                 xy = snapped
+            if np.hypot(*(sightings.xy[hypothesis.inlier] - xy).T).min() < NEAR_BOARD_M:
+                log.info("locate=robust: refinement reached a landmark; keeping %s", hypothesis.xy)
+                return hypothesis.xy, compass, hypothesis.inlier
             compass = refined
             cell = int(np.argmin(np.sum((build.grid_xy - xy) ** 2, axis=1)))
             residual = wrap_deg(

@@ -828,3 +828,29 @@ def test_a_fix_on_labels_the_filter_doubts_is_refused(square):
     for observation in observations:
         observation["confidence"] = 0.9
     assert RobustLocator().locate(site, build, observations)["success"]
+
+
+def test_a_refinement_that_reaches_a_landmark_keeps_the_grid_estimate(square, monkeypatch):
+    """Issue 17 (food plaza, fp251's q092): at a landmark's own position its bearing is
+    singular, so any residual is free and the refinement can be drawn onto it (5 m off, and
+    a covariance too singular to report: "the geometry does not determine the position"). A
+    refined point within NEAR_BOARD_M of an inlier keeps the grid's estimate instead."""
+    from sweeploc_plugins import locate_robust
+
+    site, build = square
+    truth = np.array([10.0, 10.0])
+    observations = observe(build, truth, ["b4", "b5", "b3", "b7"], bias=3.0)
+    honest = RobustLocator().locate(site, build, observations)
+    assert honest["success"] and error_m(honest, truth) < 0.1
+    board = np.asarray(build.landmark_xy, float)[list(build.landmark_ids).index("b5")]
+    real_refine = locate_robust.refine
+
+    def drawn_onto_the_board(start, sightings, p):
+        xy, compass = real_refine(start, sightings, p)
+        return board + 0.3, compass
+
+    monkeypatch.setattr(locate_robust, "refine", drawn_onto_the_board)
+    kept = RobustLocator().locate(site, build, observations)
+    assert kept["success"]
+    assert np.hypot(*(np.array(kept["xy_m"]) - board)) > 2.0  # not on the board
+    assert error_m(kept, truth) <= build.grid_step_m  # the best cell

@@ -454,9 +454,9 @@ class RobustLocator(Locator):
         )
 
     def _result(self, site, xy, compass, inlier, sightings, build, p) -> dict:
-        chance = chance_two_right(sightings.confidence[inlier])
+        used = sightings.subset(inlier)
+        chance = chance_two_right(used.confidence)
         if chance < p.min_two_right_probability:
-            used = sightings.subset(inlier)
             names = ", ".join(
                 f"{i} {c:.0%}" for i, c in zip(used.ids, used.confidence, strict=True)
             )
@@ -467,7 +467,6 @@ class RobustLocator(Locator):
                 sightings,
             )
         covariance = None
-        used = sightings.subset(inlier)
         design = compass.priors.design(used.t_s - compass.t_ref_s, used.bearing_deg)
         jac = jacobian(xy, used.xy, p, design)
         information = jac.T @ jac

@@ -16,7 +16,7 @@ log = logging.getLogger(__name__)
 class ArgmaxFilter(Stage):
     kind = "filter"
     name = "argmax"
-    version = 1
+    version = 2  # 2: passes identify's turn rate on
     description = "Most probable landmark per key frame, no sequence model (w/o Seq-Id)"
     uses = ()
     settings = ()

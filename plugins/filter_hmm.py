@@ -36,7 +36,7 @@ class HmmFilter(Stage):
     kind = "filter"
     name = "hmm"
     preference = 10  # the default
-    version = 1
+    version = 2  # 2: passes identify's turn rate on
     description = "Landmark sequence by HMM + Viterbi over the site's simulated sweeps (eq. 8-18)"
     uses = ("site", "prior")
     settings = (

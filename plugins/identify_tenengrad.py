@@ -38,8 +38,9 @@ class TenengradIdentifier(Stage):
     kind = "identify"
     name = "tenengrad"
     preference = 10  # the default
-    version = 6  # 6: sweep order across a turn from the time; 5: the bearing averaged over the
-    # ROIs near the optical axis
+    # 7: each key frame's turn rate; 6: sweep order across a turn from the time; 5: the
+    # bearing averaged over the ROIs near the optical axis
+    version = 7
     description = "sharpness-weighted landmark probabilities, key frame and bearing per sequence"
     uses = ("video", "compass", "camera")
     settings = (
@@ -119,6 +120,7 @@ class TenengradIdentifier(Stage):
                     "key_frame": frame,
                     "t_s": round(t_s, 4),
                     "heading_deg": round(heading % 360, 3),
+                    "turn_rate_deg_per_s": round(float(ctx.compass.turn_rate_at(t_s)), 2),
                     "offset_deg": round(offset, 3),
                     "bearing_deg": round(bearing % 360, 3),
                     "bearing_frames": frames,

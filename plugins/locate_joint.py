@@ -68,6 +68,7 @@ class Candidates:
     row_of_frame: np.ndarray  # (key frames,) each key frame's sighting, -1 for none
     bearing_deg: np.ndarray  # (K,) observed bearing (fragments: their weighted circular mean)
     t_s: np.ndarray  # (K,) time of the sighting's most confident key frame
+    turn_rate_deg_per_s: np.ndarray  # (K,) the compass's turn rate then
     landmark: np.ndarray  # (K, G) landmark index in build order (0 in padding)
     label_cost: np.ndarray  # (K, G) -2 sigma^2 ln p in deg^2; inf in padding
     probability: np.ndarray  # (K, G) the label's probability (0 in padding)
@@ -90,6 +91,7 @@ def candidate_labels(
     )
     bearings = np.array([float(o["bearing_deg"]) for o in observations])
     times = np.array([float(o.get("t_s", 0.0)) for o in observations])
+    rates = np.array([float(o.get("turn_rate_deg_per_s", 0.0)) for o in observations])
     frames = np.flatnonzero(probabilities.max(axis=1, initial=0.0) > 0)
     top = np.argmax(probabilities[frames], axis=1)
     weight = probabilities[frames].max(axis=1)
@@ -115,7 +117,9 @@ def candidate_labels(
         cost[i, : len(order)] = -2 * p.sigma_deg**2 * np.log(merged[i, order])
     row_of_frame = np.full(len(probabilities), -1)
     row_of_frame[frames] = group
-    return Candidates(row_of_frame, merged_bearing, times[best_frame], landmark, cost, prob)
+    return Candidates(
+        row_of_frame, merged_bearing, times[best_frame], rates[best_frame], landmark, cost, prob
+    )
 
 
 def _fragments(top: np.ndarray, bearings: np.ndarray) -> np.ndarray:
@@ -402,10 +406,11 @@ def frame_labels(xy, bias, penalty_at_cell, landmark_xy, cand: Candidates, p: Ro
 class JointLocator(RobustLocator):
     name = "joint"
     preference = 20  # the default: more accurate than robust on both fresh sets (docs/results.md)
+    # 5: robust's video-compass clock offset term (its version 7)
     # 4: robust's refusal of doubted labels and its landmark-singularity guard (its version 6)
     # 3: robust's compass drift and heading error, regions, unsure-label check (its version 5)
     # 2: a label's confidence is the filter's posterior (level_choice reads it)
-    version = 4
+    version = 5
     description = "position, compass bias and each key frame's label together, on the floor plan"
     settings = (
         *RobustLocator.settings,
@@ -536,7 +541,11 @@ def _labelled_sightings(
     ids = list(build.landmark_ids)
     chosen, rejected = [], []
     for row, column in enumerate(choice):
-        record = {"bearing_deg": float(cand.bearing_deg[row]), "t_s": float(cand.t_s[row])}
+        record = {
+            "bearing_deg": float(cand.bearing_deg[row]),
+            "t_s": float(cand.t_s[row]),
+            "turn_rate_deg_per_s": float(cand.turn_rate_deg_per_s[row]),
+        }
         column = max(column, 0)  # an outlier is shown under its top label
         landmark = cand.landmark[row, column]
         record["landmark"] = ids[landmark]
@@ -555,6 +564,7 @@ def _labelled_sightings(
         np.concatenate([inliers.bearing_deg, outliers.bearing_deg]),
         np.concatenate([inliers.confidence, outliers.confidence]),
         np.concatenate([inliers.t_s, outliers.t_s]),
+        np.concatenate([inliers.turn_rate_deg_per_s, outliers.turn_rate_deg_per_s]),
     )
     if confidences is not None:
         reported: dict[str, float] = {}

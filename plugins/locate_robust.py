@@ -91,6 +91,7 @@ class RobustParams:
     drift_prior_deg_per_s: float = 0.5  # 0: no drift term
     heading_error_prior_deg: float = 2.0  # 0: no heading sinusoid
     min_two_right_probability: float = 0.5  # 0: never refuse for unsure labels
+    time_offset_prior_s: float = 0.1  # 0: no video-compass clock offset term
 
     @classmethod
     def from_conf(cls, conf: dict) -> RobustParams:
@@ -105,6 +106,7 @@ class RobustParams:
             float(conf["drift_prior_deg_per_s"]),
             float(conf["heading_error_prior_deg"]),
             float(conf["min_two_right_probability"]),
+            float(conf["time_offset_prior_s"]),
         )
         if params.sigma_deg <= 0 or params.bias_prior_deg <= 0 or params.threshold_deg <= 0:
             raise ValueError("sigma_deg, bias_prior_deg and inlier_threshold_deg must be > 0")
@@ -114,8 +116,16 @@ class RobustParams:
             raise ValueError("visibility_dilation_cells must not be negative")
         if not params.uncertainty_sigma_deg > 0 or not params.region_prior_dof > 0:
             raise ValueError("uncertainty_sigma_deg and region_prior_dof must be > 0")
-        if not (params.drift_prior_deg_per_s >= 0 and params.heading_error_prior_deg >= 0):
-            raise ValueError("drift_prior_deg_per_s and heading_error_prior_deg must be >= 0")
+        priors = (
+            params.drift_prior_deg_per_s,
+            params.heading_error_prior_deg,
+            params.time_offset_prior_s,
+        )
+        if not min(priors) >= 0:
+            raise ValueError(
+                "drift_prior_deg_per_s, heading_error_prior_deg and time_offset_prior_s must "
+                "be >= 0"
+            )
         if not 0 <= params.min_two_right_probability < 1:
             raise ValueError("min_two_right_probability must be in [0, 1)")
         return params
@@ -123,7 +133,10 @@ class RobustParams:
     @property
     def compass_priors(self) -> CompassPriors:
         return CompassPriors(
-            self.bias_prior_deg, self.drift_prior_deg_per_s, self.heading_error_prior_deg
+            self.bias_prior_deg,
+            self.drift_prior_deg_per_s,
+            self.heading_error_prior_deg,
+            self.time_offset_prior_s,
         )
 
     @property
@@ -261,7 +274,8 @@ def refine(
     theta = sightings.bearing_deg[start.inlier]
     t_ref = reference_time(sightings.t_s)
     priors = p.compass_priors
-    design = priors.design(sightings.t_s[start.inlier] - t_ref, theta)
+    used = sightings.subset(start.inlier)
+    design = priors.design(used.t_s - t_ref, theta, used.turn_rate_deg_per_s)
     scales = priors.scales(p.sigma_deg)
 
     def residuals(v):
@@ -271,6 +285,11 @@ def refine(
     x0 = np.concatenate([start.xy, CompassModel.bias_only(start.bias_deg, t_ref, priors).terms])
     x = cauchy_least_squares(residuals, lambda v: jacobian(v[:2], z, p, design), x0, p.sigma_deg)
     return x[:2], CompassModel(x[2:], t_ref, priors)
+
+
+def error_of(compass: CompassModel, sightings: Sightings) -> np.ndarray:
+    """(N,) the fitted compass error (deg) in each of the sightings' bearings."""
+    return compass.at(sightings.t_s, sightings.bearing_deg, sightings.turn_rate_deg_per_s)
 
 
 def jacobian(xy, landmark_xy, p: RobustParams, design: np.ndarray) -> np.ndarray:
@@ -318,14 +337,15 @@ def fragile_label(xy, compass, inlier, sightings, covariance, d2_95, p) -> str |
 class RobustLocator(Locator):
     name = "robust"
     preference = 10  # the default before locate=joint (issue 17)
+    # 7: the video-compass clock offset term (time_offset_prior_s);
     # 6: refuses fixes on doubted labels, keeps the grid estimate at a landmark's singularity;
     # 5: compass drift and heading error, recalibrated regions, the unsure-label check;
     # 4: soft visibility (detection likelihoods); 3: calibrated covariance, regions,
     # low_confidence; 2: own Cauchy least squares
-    version = 6
+    version = 7
     description = (
-        "position + the compass's bias (and drift, heading error): grid MSAC hypotheses, "
-        "robust refinement"
+        "position + the compass's bias (and drift, heading error, clock offset): grid MSAC "
+        "hypotheses, robust refinement"
     )
     uses = ("site", "prior")
     settings = (
@@ -389,6 +409,15 @@ class RobustLocator(Locator):
             "probability that two of them are named right (0: never refuse for this)",
             range="0..0.999",
         ),
+        Setting(
+            "time_offset_prior_s",
+            0.1,
+            "std of the offset between the heading log's clock and the video's (a browser's "
+            "or an app's start latency, a fusion filter's lag): its bearing error is the turn "
+            "rate times the offset, which a hand sweep's changing speed makes more than a "
+            "bias; the refinement fits it; 0 fits none",
+            range=">=0",
+        ),
     )
 
     def landmarks_needed(self) -> int:
@@ -436,7 +465,7 @@ class RobustLocator(Locator):
             residual = wrap_deg(
                 sightings.bearing_deg
                 - bearings_deg(xy, sightings.xy)
-                - compass.at(sightings.t_s, sightings.bearing_deg)
+                - error_of(compass, sightings)
             )
             inlier = residual**2 + penalty[cell] <= p.threshold_deg**2
             fitted = hypothesis.inlier
@@ -467,7 +496,9 @@ class RobustLocator(Locator):
                 sightings,
             )
         covariance = None
-        design = compass.priors.design(used.t_s - compass.t_ref_s, used.bearing_deg)
+        design = compass.priors.design(
+            used.t_s - compass.t_ref_s, used.bearing_deg, used.turn_rate_deg_per_s
+        )
         jac = jacobian(xy, used.xy, p, design)
         information = jac.T @ jac
         if np.linalg.cond(information) < 1e12:
@@ -482,7 +513,7 @@ class RobustLocator(Locator):
         error = wrap_deg(sightings.bearing_deg - bearings_deg(xy, sightings.xy))
         pairs = pair_indices(len(used))
         covisible = np.asarray(build.covisible, bool)[np.ix_(used.index, used.index)]
-        corrected = used.bearing_deg - compass.at(used.t_s, used.bearing_deg)
+        corrected = used.bearing_deg - error_of(compass, used)
         points, valid = pairwise_intersections(used.xy, corrected, pairs)
         _, weights = weighted_centre(points, valid, pair_weights(used.xy, covisible, pairs))
         dof = p.region_prior_dof + max(int(inlier.sum()) - 2, 0)
@@ -491,7 +522,7 @@ class RobustLocator(Locator):
             sightings,
             xy,
             covariance,
-            wrap_deg(error - compass.at(sightings.t_s, sightings.bearing_deg)),
+            wrap_deg(error - error_of(compass, sightings)),
             inlier,
             crb,
             intersection_records(used.ids, pairs, points, valid, weights),

@@ -240,6 +240,24 @@ def test_sparse_log_falls_back_to_interpolation():
     np.testing.assert_allclose(track.heading_at([0.5, 1.5]), [5.0, 25.0])
 
 
+def test_turn_rate_follows_a_hand_sweep_through_north():
+    # 0 -> 360 deg in 7 s, fastest (80 deg/s) in the middle, counter-clockwise, 3 deg noise
+    rng = np.random.default_rng(3)
+    t = log_times(7.0, seed=3)
+    turned = -180.0 * (1 - np.cos(np.pi * t / 7.0))
+    track = CompassTrack(t, (turned + rng.normal(0, 3.0, len(t))) % 360.0)
+    times = np.linspace(0.5, 6.5, 61)
+    truth = -180.0 * np.pi / 7.0 * np.sin(np.pi * times / 7.0)
+    got = track.turn_rate_at(times)
+    assert np.sqrt(np.mean((got - truth) ** 2)) < 6.0
+    assert track.turn_rate_at(np.array([[-1.0, 9.0]])).tolist() == [[0.0, 0.0]]  # held there
+
+
+def test_turn_rate_of_a_sparse_log_is_the_readings_slope():
+    track = CompassTrack([0.0, 1.0, 2.0], [0.0, 10.0, 40.0])  # no window holds 3 readings
+    np.testing.assert_allclose(track.turn_rate_at([0.5, 1.5, 2.0]), [10.0, 30.0, 30.0])
+
+
 def test_direction_over_part_of_the_log():
     t = np.linspace(0, 4, 201)
     # turn right for 2 s, then left

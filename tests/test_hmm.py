@@ -289,7 +289,7 @@ def test_stage_output_format(stage):
     assert set(out.data) == {"direction", "method", "log_prob", "observations"}
     assert out.data["method"] == stage.name and out.data["direction"] == "cw"
     keys = {"index", "landmark", "confidence", "argmax", "eta_max", "repeat"}
-    keys |= {"bearing_deg", "t_s", "key_frame", "sequence"}
+    keys |= {"bearing_deg", "t_s", "turn_rate_deg_per_s", "key_frame", "sequence"}
     for n, obs in enumerate(out.data["observations"]):
         assert set(obs) == keys and obs["index"] == n and 0 <= obs["confidence"] <= 1
     json.dumps(out.data, allow_nan=False)

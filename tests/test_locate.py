@@ -568,17 +568,42 @@ def test_robust_fits_the_compass_drift_and_heading_error(square):
 def test_compass_terms_design_and_prior_weights():
     from sweeploc_cli.stagekit.compass_terms import CompassModel, CompassPriors
 
-    priors = CompassPriors(10.0, 0.5, 2.0)
-    design = priors.design([-1.0, 2.0], [90.0, 0.0])
-    assert design == pytest.approx(np.array([[1, -1, 1, 0], [1, 2, 0, 1]]), abs=1e-12)
-    assert priors.scales(4.0) == pytest.approx([0.4, 8.0, 2.0, 2.0])
-    model = CompassModel(np.array([3.0, 0.5, 1.0, -2.0]), 1.0, priors)
-    assert model.at([3.0], [90.0]) == pytest.approx([3.0 + 1.0 + 1.0])
+    priors = CompassPriors(10.0, 0.5, 2.0, 0.1)
+    design = priors.design([-1.0, 2.0], [90.0, 0.0], [40.0, -10.0])
+    assert design == pytest.approx(np.array([[1, -1, 1, 0, 40], [1, 2, 0, 1, -10]]), abs=1e-12)
+    assert priors.scales(4.0) == pytest.approx([0.4, 8.0, 2.0, 2.0, 40.0])
+    model = CompassModel(np.array([3.0, 0.5, 1.0, -2.0, 0.05]), 1.0, priors)
+    assert model.at([3.0], [90.0], [20.0]) == pytest.approx([3.0 + 1.0 + 1.0 + 1.0])
+    assert model.record()["time_offset_s"] == pytest.approx(0.05)
     bias = CompassPriors(10.0)
-    assert bias.count == 1 and bias.design([5.0], [30.0]).shape == (1, 1)
+    assert bias.count == 1 and bias.design([5.0], [30.0], [50.0]).shape == (1, 1)
     record = CompassModel.bias_only(-2.0, 0.5, bias).record()
     assert record == {"bias_deg": -2.0, "t_ref_s": 0.5, "drift_deg_per_s": None,
-                      "heading_sin_deg": None, "heading_cos_deg": None}  # fmt: skip
+                      "heading_sin_deg": None, "heading_cos_deg": None,
+                      "time_offset_s": None}  # fmt: skip
+
+
+def test_robust_fits_the_heading_logs_clock_offset(square):
+    """A heading log 80 ms early on a hand sweep that speeds up and slows down: each bearing is
+    off by the turn rate then times 0.08 s (0 to 4 degrees), which no bias or drift matches.
+    The clock offset term recovers the 80 ms and the position; without it the fix is off."""
+    site, build = square
+    truth = np.array([14.0, 5.0])
+    ids = ["b0", "b1", "b2", "b3", "b4", "b5", "b6", "b7"]
+    observations = observe(build, truth, ids)
+    for n, observation in enumerate(observations):
+        t = 7.0 * (n + 0.5) / len(ids)
+        rate = 50.0 * np.sin(np.pi * t / 7.0) ** 2  # deg/s: still, fast, still
+        observation["t_s"], observation["turn_rate_deg_per_s"] = t, rate
+        observation["bearing_deg"] += 5.0 + rate * 0.08
+    fitted = RobustLocator({"sigma_deg": 0.3}).locate(site, build, observations)
+    assert fitted["compass_model"]["time_offset_s"] == pytest.approx(0.08, abs=0.01)
+    assert error_m(fitted, truth) < 0.05
+    blind = RobustLocator({"sigma_deg": 0.3, "time_offset_prior_s": 0}).locate(
+        site, build, observations
+    )
+    assert blind["compass_model"]["time_offset_s"] is None
+    assert error_m(blind, truth) > 5 * error_m(fitted, truth)
 
 
 def test_the_floor_cuts_the_stated_uncertainty(tiny):

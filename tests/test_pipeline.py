@@ -5,6 +5,7 @@ import math
 import shutil
 
 import cv2
+import numpy as np
 import pytest
 from helpers import TINY_SITE, one_error_line, run_cli
 from stage_plugins import centroid
@@ -149,6 +150,14 @@ def test_locate_end_to_end_with_oracle(clip, site_dir):
     assert {"id", "bearing_deg", "residual_deg"} <= set(loc["landmarks"][0])
     assert set(loc["timings_s"]) >= {"detect", "track", "identify", "filter", "locate"}
     assert json.loads((clip / "run" / "location.json").read_text())["xy_m"] == loc["xy_m"]
+    # identify's turn rate at each key frame (locate's clock offset term) follows the truth's
+    (identify,) = (clip / "run" / "identify").glob("*/identify.json")
+    frames = json.loads((clip / "truth.json").read_text())["frames"]
+    t = np.array([f["t_s"] for f in frames])
+    heading = np.unwrap([f["heading_deg"] for f in frames], period=360.0)
+    for obs in json.loads(identify.read_text())["observations"]:
+        truth = np.interp(obs["t_s"], t, np.gradient(heading, t))
+        assert obs["turn_rate_deg_per_s"] == pytest.approx(truth, abs=20.0), obs
 
 
 def test_without_a_built_detector_locate_says_how_to_build_it(clip, site_dir):

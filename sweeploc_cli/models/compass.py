@@ -27,6 +27,10 @@ log = logging.getLogger(__name__)
 # slows down stays at 0.16 deg RMS (0.8 max). Within 0.2 deg of the best window for 1-5 deg
 # noise and 50-100 Hz; wider windows start to round off the turns.
 DEFAULT_SMOOTH_S = 0.2
+# The turn rate's window is wider: on a simulated 7 s turn with 3-degree readings at 50 Hz the
+# slope from +-0.2 s is off by 9 deg/s RMS, from +-0.3 s by 4; a hand sweep's rate changes
+# over about a second, so wider windows start to flatten it.
+TURN_RATE_SMOOTH_S = 0.3
 # How far the log may fall short of the video at either end before `check_covers` complains:
 # about one compass interval plus a frame, the slack of a log and video started together.
 DEFAULT_COVER_TOLERANCE_S = 0.05
@@ -393,18 +397,36 @@ class CompassTrack:
         flat = t.reshape(-1)
         value = np.interp(flat, self.t_s, self.heading_deg)
         if smooth_s > 0 and flat.size:
-            value = value + self._local_line(flat, value, smooth_s)
+            value = value + self._local_line(flat, value, smooth_s)[0]
         out = np.mod(value, 360.0)
         out[out >= 360.0] = 0.0  # np.mod of a tiny negative number rounds to 360
         return out.reshape(t.shape)
 
+    def turn_rate_at(self, t, smooth_s: float = TURN_RATE_SMOOTH_S) -> np.ndarray:
+        """Turn rate (deg/s, + clockwise) at times `t`: the slope of `heading_at`'s local line,
+        or of the readings either side where the window holds fewer than 3; 0 outside the log
+        (the heading is held there)."""
+        t = np.asarray(t, float)
+        flat = t.reshape(-1)
+        inside = (flat >= self.t_s[0]) & (flat <= self.t_s[-1])
+        clipped = np.clip(flat, self.t_s[0], self.t_s[-1])
+        right = np.clip(np.searchsorted(self.t_s, clipped, side="right"), 1, len(self.t_s) - 1)
+        rate = np.diff(self.heading_deg)[right - 1] / np.diff(self.t_s)[right - 1]
+        if smooth_s > 0 and flat.size:
+            value = np.interp(clipped, self.t_s, self.heading_deg)
+            _, slope, ok = self._local_line(clipped, value, smooth_s)
+            rate = np.where(ok, slope, rate)
+        return np.where(inside, rate, 0.0).reshape(t.shape)
+
     def _local_line(self, t, reference, smooth_s):
-        """Correction to `reference` from a weighted local line fit around each of `t`."""
+        """(correction to `reference`, slope, fitted) of a weighted local line fit around each
+        of `t`; where fewer than 3 readings fall in the window, not fitted (0, 0)."""
         lo = np.searchsorted(self.t_s, t - smooth_s, side="left")
         hi = np.searchsorted(self.t_s, t + smooth_s, side="right")
         width = int((hi - lo).max())
         if width < 3:
-            return np.zeros_like(t)
+            nothing = np.zeros_like(t)
+            return nothing, nothing, np.zeros(t.shape, bool)
         # One padded row of window indices per query time: vectorised and memory ~ len(t) x width.
         idx = lo[:, None] + np.arange(width)[None, :]
         inside = idx < hi[:, None]
@@ -417,7 +439,9 @@ class CompassTrack:
         det = s0 * s2 - s1 * s1
         ok = (inside.sum(1) >= 3) & (det > 1e-9 * np.maximum(s0 * s0, 1e-300) * smooth_s**2)
         safe = np.where(ok, det, 1.0)
-        return np.where(ok, (s2 * sy - s1 * sty) / safe, 0.0)
+        intercept = np.where(ok, (s2 * sy - s1 * sty) / safe, 0.0)
+        slope = np.where(ok, (s0 * sty - s1 * sy) / safe, 0.0)
+        return intercept, slope, ok
 
     def direction(self, t0: float | None = None, t1: float | None = None) -> str:
         """'cw' if the heading trends up over [t0, t1], else 'ccw'."""

@@ -77,6 +77,7 @@ def landmark_sequence(observations, eta, landmark_ids, path, confidence) -> list
                 "repeat": n > 0 and chosen == records[-1]["landmark"],
                 "bearing_deg": float(obs["bearing_deg"]),
                 "t_s": float(obs["t_s"]),
+                "turn_rate_deg_per_s": float(obs.get("turn_rate_deg_per_s", 0.0)),
                 "key_frame": int(obs["key_frame"]),
                 "sequence": int(obs["sequence"]),
             }

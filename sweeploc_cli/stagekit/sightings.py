@@ -27,6 +27,8 @@ class Sightings:
     bearing_deg: np.ndarray  # (N,) observed bearings (merged), compass error included
     confidence: np.ndarray  # (N,) highest confidence among the landmark's sightings
     t_s: np.ndarray  # (N,) time of the landmark's most confident sighting
+    # (N,) the compass's turn rate (deg/s) then: a video-compass time offset's error per second
+    turn_rate_deg_per_s: np.ndarray
 
     def __len__(self) -> int:
         return len(self.ids)
@@ -41,6 +43,7 @@ class Sightings:
             self.bearing_deg[keep],
             self.confidence[keep],
             self.t_s[keep],
+            self.turn_rate_deg_per_s[keep],
         )
 
 
@@ -63,9 +66,9 @@ def usable_sightings(observations: list[dict], build) -> Sightings:
     if build is None:
         raise InputError("locating needs the site build; run `sweeploc build-site SITE` first")
     position = {landmark: k for k, landmark in enumerate(build.landmark_ids)}
-    ids, bearings, confidences, times = [], [], [], []
+    ids, bearings, confidences, times, rates = [], [], [], [], []
     for n, obs in enumerate(observations):
-        landmark, bearing, conf, t = _parse_observation(obs, n)
+        landmark, bearing, conf, t, rate = _parse_observation(obs, n)
         if landmark not in position:
             log.warning("observation %d: unknown landmark %r, skipped", n, landmark)
             continue
@@ -73,13 +76,14 @@ def usable_sightings(observations: list[dict], build) -> Sightings:
         bearings.append(bearing)
         confidences.append(conf)
         times.append(t)
+        rates.append(rate)
     confidences = np.array(confidences, float)
     unique, group, merged = merge_repeated(ids, np.array(bearings, float), confidences)
     best_conf = np.full(len(unique), -1.0)
-    best_t = np.zeros(len(unique))
-    for g, conf, t in zip(group, confidences, times, strict=True):
+    best_t, best_rate = np.zeros(len(unique)), np.zeros(len(unique))
+    for g, conf, t, rate in zip(group, confidences, times, rates, strict=True):
         if conf > best_conf[g]:
-            best_conf[g], best_t[g] = conf, t
+            best_conf[g], best_t[g], best_rate[g] = conf, t, rate
     index = np.array([position[landmark] for landmark in unique], dtype=int)
     return Sightings(
         ids=unique,
@@ -88,24 +92,27 @@ def usable_sightings(observations: list[dict], build) -> Sightings:
         bearing_deg=merged,
         confidence=np.maximum(best_conf, 0.0),
         t_s=best_t,
+        turn_rate_deg_per_s=best_rate,
     )
 
 
-def _parse_observation(obs, n: int) -> tuple[str, float, float, float]:
+def _parse_observation(obs, n: int) -> tuple[str, float, float, float, float]:
     if not isinstance(obs, dict):
         raise InputError(f"observation {n} must be an object, got {type(obs).__name__}")
     landmark = obs.get("landmark")
     if not isinstance(landmark, str):
         raise InputError(f"observation {n}: 'landmark' must be a string id, got {landmark!r}")
     values = []
-    for key, default in (("bearing_deg", None), ("confidence", 1.0), ("t_s", 0.0)):
+    # An older identify (or a hand-written list) has no turn rate: then no time-offset term.
+    keys = (("bearing_deg", None), ("confidence", 1.0), ("t_s", 0.0), ("turn_rate_deg_per_s", 0.0))
+    for key, default in keys:
         value = obs.get(key, default)
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise InputError(f"observation {n}: {key!r} must be a number, got {value!r}")
         if not math.isfinite(value):
             raise InputError(f"observation {n}: {key!r} must be finite, got {value!r}")
         values.append(float(value))
-    bearing, conf, t = values
+    bearing, conf, t, rate = values
     if not 0.0 <= conf <= 1.0:
         raise InputError(f"observation {n}: 'confidence' must be within [0, 1], got {conf}")
-    return landmark, bearing, conf, t
+    return landmark, bearing, conf, t, rate

@@ -406,11 +406,12 @@ def frame_labels(xy, bias, penalty_at_cell, landmark_xy, cand: Candidates, p: Ro
 class JointLocator(RobustLocator):
     name = "joint"
     preference = 20  # the default: more accurate than robust on both fresh sets (docs/results.md)
+    # 6: robust's version 8 (refines again without a landmark it was drawn onto, regions)
     # 5: robust's video-compass clock offset term (its version 7)
     # 4: robust's refusal of doubted labels and its landmark-singularity guard (its version 6)
     # 3: robust's compass drift and heading error, regions, unsure-label check (its version 5)
     # 2: a label's confidence is the filter's posterior (level_choice reads it)
-    version = 5
+    version = 6
     description = "position, compass bias and each key frame's label together, on the floor plan"
     settings = (
         *RobustLocator.settings,

@@ -86,8 +86,8 @@ class RobustParams:
     threshold_deg: float
     min_inliers: int
     dilation_cells: int
-    uncertainty_sigma_deg: float = 1.8
-    region_prior_dof: float = 3.0
+    uncertainty_sigma_deg: float = 1.6
+    region_prior_dof: float = 2.0
     drift_prior_deg_per_s: float = 0.5  # 0: no drift term
     heading_error_prior_deg: float = 2.0  # 0: no heading sinusoid
     min_two_right_probability: float = 0.5  # 0: never refuse for unsure labels
@@ -287,6 +287,19 @@ def refine(
     return x[:2], CompassModel(x[2:], t_ref, priors)
 
 
+def point_cost(xy, compass: CompassModel, build, penalty, sightings: Sightings, p) -> float:
+    """The MSAC cost of one estimate, as the grid search scores a cell: sum_n min(r_n^2 +
+    penalty_n, T^2) / sigma^2 over every sighting, plus the compass terms' priors."""
+    cell = int(np.argmin(np.sum((build.grid_xy - xy) ** 2, axis=1)))
+    residual = wrap_deg(
+        sightings.bearing_deg - bearings_deg(xy, sightings.xy) - error_of(compass, sightings)
+    )
+    capped = np.minimum(residual**2 + penalty[cell], p.threshold_deg**2).sum() / p.sigma_deg**2
+    return float(
+        capped + np.sum((compass.priors.scales(p.sigma_deg) * compass.terms) ** 2) / p.sigma_deg**2
+    )
+
+
 def error_of(compass: CompassModel, sightings: Sightings) -> np.ndarray:
     """(N,) the fitted compass error (deg) in each of the sightings' bearings."""
     return compass.at(sightings.t_s, sightings.bearing_deg, sightings.turn_rate_deg_per_s)
@@ -337,12 +350,13 @@ def fragile_label(xy, compass, inlier, sightings, covariance, d2_95, p) -> str |
 class RobustLocator(Locator):
     name = "robust"
     preference = 10  # the default before locate=joint (issue 17)
-    # 7: the video-compass clock offset term (time_offset_prior_s);
+    # 8: refines again without a landmark the refinement was drawn onto; regions recalibrated
+    # (uncertainty_sigma_deg 1.6, region_prior_dof 2); 7: the video-compass clock offset term;
     # 6: refuses fixes on doubted labels, keeps the grid estimate at a landmark's singularity;
     # 5: compass drift and heading error, recalibrated regions, the unsure-label check;
     # 4: soft visibility (detection likelihoods); 3: calibrated covariance, regions,
     # low_confidence; 2: own Cauchy least squares
-    version = 7
+    version = 8
     description = (
         "position + the compass's bias (and drift, heading error, clock offset): grid MSAC "
         "hypotheses, robust refinement"
@@ -389,14 +403,14 @@ class RobustLocator(Locator):
         ),
         Setting(
             "uncertainty_sigma_deg",
-            1.8,
+            1.6,
             "the bearing noise the reported covariance assumes: calibrated so that its 68% "
             "region holds the truth 68% of the time on the tuning sets (docs/results.md)",
             range=">0",
         ),
         Setting(
             "region_prior_dof",
-            3.0,
+            2.0,
             "degrees of freedom of the regions' error model before the fix's own redundancy "
             "(inliers - 2) is added: small, so a two- or three-landmark fix states a wide 95% "
             "region (calibrated with uncertainty_sigma_deg)",
@@ -443,36 +457,56 @@ class RobustLocator(Locator):
     def _refine_on_floor(self, site, build, best, penalty, sightings, p):
         """Steps 2-3: refine, re-check the inliers, keep the estimate on the floor.
 
-        Returns (xy, CompassModel, inliers the estimate was fitted to).
+        Returns (xy, CompassModel, inliers the estimate was fitted to): the last round's
+        refinement that stayed on the floor and off the landmarks, or the best cell's. A
+        refinement drawn onto one of its landmarks is tried again without it, and kept when
+        it scores better than the estimate before (a user can stand at a board, too).
         """
         hypothesis = best
         compass = CompassModel.bias_only(
             best.bias_deg, reference_time(sightings.t_s), p.compass_priors
         )
+        accepted = (best.xy, compass, best.inlier)
+        before_drop = None
         for _ in range(REFINE_ROUNDS):
             xy, refined = refine(hypothesis, sightings, p)
             if not site.geometry.is_accessible(xy):
                 snapped, _ = snap_to_accessible(site, xy)
                 if np.hypot(*(snapped - xy)) > build.grid_step_m:
                     log.info("locate=robust: refinement left the floor; keeping %s", hypothesis.xy)
-                    return hypothesis.xy, compass, hypothesis.inlier
+                    break
                 xy = snapped
-            if np.hypot(*(sightings.xy[hypothesis.inlier] - xy).T).min() < NEAR_BOARD_M:
-                log.info("locate=robust: refinement reached a landmark; keeping %s", hypothesis.xy)
-                return hypothesis.xy, compass, hypothesis.inlier
-            compass = refined
+            distance = np.where(hypothesis.inlier, np.hypot(*(sightings.xy - xy).T), np.inf)
+            if distance.min() < NEAR_BOARD_M:
+                # Drawn onto a landmark (its bearing's singularity: any residual is free
+                # there): refine again without it, from where this round started.
+                drop = int(np.argmin(distance))
+                log.info("locate=robust: refinement reached %s; without it", sightings.ids[drop])
+                keep = hypothesis.inlier.copy()
+                keep[drop] = False
+                if keep.sum() < p.min_inliers:
+                    break
+                before_drop = before_drop or accepted
+                hypothesis = Hypothesis(hypothesis.cell, hypothesis.xy, hypothesis.bias_deg,
+                                        keep, float("nan"))  # fmt: skip
+                continue
+            accepted = (xy, refined, hypothesis.inlier)
             cell = int(np.argmin(np.sum((build.grid_xy - xy) ** 2, axis=1)))
             residual = wrap_deg(
                 sightings.bearing_deg
                 - bearings_deg(xy, sightings.xy)
-                - error_of(compass, sightings)
+                - error_of(refined, sightings)
             )
             inlier = residual**2 + penalty[cell] <= p.threshold_deg**2
-            fitted = hypothesis.inlier
-            if np.array_equal(inlier, fitted) or inlier.sum() < p.min_inliers:
+            if np.array_equal(inlier, hypothesis.inlier) or inlier.sum() < p.min_inliers:
                 break
-            hypothesis = Hypothesis(cell, xy, compass.bias_deg, inlier, float("nan"))
-        return xy, compass, fitted
+            hypothesis = Hypothesis(cell, xy, refined.bias_deg, inlier, float("nan"))
+        if before_drop is not None and before_drop is not accepted:
+            costs = [point_cost(xy, model, build, penalty, sightings, p)
+                     for xy, model, _ in (before_drop, accepted)]  # fmt: skip
+            if costs[0] <= costs[1]:
+                return before_drop
+        return accepted
 
     def _too_few_inliers(self, best, sightings, p) -> dict:
         return failure(

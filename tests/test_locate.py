@@ -470,8 +470,9 @@ def test_robust_states_wider_regions_for_fixes_on_fewer_landmarks(tiny):
     truth = np.array([2.5, 3.0])
     three = RobustLocator().locate(site, build, observe(build, truth, ["north", "east", "south"]))
     two = RobustLocator().locate(site, build, observe(build, truth, ["north", "east"]))
-    assert three["regions"]["dof"] == pytest.approx(3.0 + 1)
-    assert two["regions"]["dof"] == pytest.approx(3.0)
+    prior_dof = RobustParams.from_conf(RobustLocator().conf).region_prior_dof
+    assert three["regions"]["dof"] == pytest.approx(prior_dof + 1)
+    assert two["regions"]["dof"] == pytest.approx(prior_dof)
     assert two["regions"]["95"]["d2"] > three["regions"]["95"]["d2"] > 5.99
     assert MeanIntersectionLocator().locate(site, build, observe(build, truth, ["north", "east",
                                             "south"]))["regions"]["dof"] is None  # fmt: skip
@@ -855,27 +856,42 @@ def test_a_fix_on_labels_the_filter_doubts_is_refused(square):
     assert RobustLocator().locate(site, build, observations)["success"]
 
 
-def test_a_refinement_that_reaches_a_landmark_keeps_the_grid_estimate(square, monkeypatch):
-    """Issue 17 (food plaza, fp251's q092): at a landmark's own position its bearing is
+def test_a_refinement_that_reaches_a_landmark_refines_again_without_it(square, monkeypatch):
+    """Issue 17 (fp251's q092, ml263's q023): at a landmark's own position its bearing is
     singular, so any residual is free and the refinement can be drawn onto it (5 m off, and
-    a covariance too singular to report: "the geometry does not determine the position"). A
-    refined point within NEAR_BOARD_M of an inlier keeps the grid's estimate instead."""
+    a covariance too singular to report: "the geometry does not determine the position").
+    A refined point within NEAR_BOARD_M of an inlier refines again without that landmark;
+    when too few would be left, the grid's estimate is kept."""
     from sweeploc_plugins import locate_robust
 
     site, build = square
-    truth = np.array([10.0, 10.0])
+    truth = np.array([10.2, 9.85])  # between grid cells: a refined fix is nearer than one
     observations = observe(build, truth, ["b4", "b5", "b3", "b7"], bias=3.0)
     honest = RobustLocator().locate(site, build, observations)
     assert honest["success"] and error_m(honest, truth) < 0.1
-    board = np.asarray(build.landmark_xy, float)[list(build.landmark_ids).index("b5")]
+    xy_of = dict(zip(build.landmark_ids, np.asarray(build.landmark_xy, float), strict=True))
     real_refine = locate_robust.refine
 
-    def drawn_onto_the_board(start, sightings, p):
+    def drawn_onto_b5(start, sightings, p):
         xy, compass = real_refine(start, sightings, p)
-        return board + 0.3, compass
+        if start.inlier[sightings.ids.index("b5")]:
+            return xy_of["b5"] + 0.3, compass
+        return xy, compass
 
-    monkeypatch.setattr(locate_robust, "refine", drawn_onto_the_board)
+    monkeypatch.setattr(locate_robust, "refine", drawn_onto_b5)
+    without = RobustLocator().locate(site, build, observations)
+    assert without["success"] and error_m(without, truth) < 0.1  # refined, on three
+    assert {lm["id"]: lm["inlier"] for lm in without["landmarks"]}["b5"] is False
+
+    def drawn_onto_the_nearest(start, sightings, p):
+        _, compass = real_refine(start, sightings, p)
+        used = np.flatnonzero(start.inlier)
+        nearest = used[np.argmin(np.hypot(*(sightings.xy[used] - start.xy).T))]
+        return sightings.xy[nearest] + 0.3, compass
+
+    monkeypatch.setattr(locate_robust, "refine", drawn_onto_the_nearest)
     kept = RobustLocator().locate(site, build, observations)
     assert kept["success"]
-    assert np.hypot(*(np.array(kept["xy_m"]) - board)) > 2.0  # not on the board
+    assert min(np.hypot(*(np.array(kept["xy_m"]) - xy)) for xy in xy_of.values()) > 2.0
     assert error_m(kept, truth) <= build.grid_step_m  # the best cell
+    assert error_m(kept, truth) > 0.1

@@ -487,4 +487,4 @@ def test_identification_is_scored_on_the_labels_the_locator_chose():
             "locate": Artifact(data={"success": True, "key_frame_labels": ["c", None]}),
         }
     )
-    assert found_sequence(joint) == ["c"]  # an outlier key frame names no landmark
+    assert found_sequence(joint) == ["c", "b"]  # an outlier key frame keeps the filter's label

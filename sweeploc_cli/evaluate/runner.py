@@ -291,12 +291,18 @@ def query_row(query: DatasetQuery, variant: str, result: Location, scale: float 
 
 
 def found_sequence(result: Location) -> list[str]:
-    """The landmark sequence the pipeline found: the locate stage's per-key-frame labels when
-    it chose its own (locate=joint; outliers left out), else the filter's."""
+    """The landmark sequence the pipeline found: the filter's labels, with the locate stage's
+    own where it chose them (locate=joint's `key_frame_labels`). A key frame joint calls an
+    outlier keeps the filter's label, as every other locator's outliers do: left out, joint
+    alone would be scored on fewer labels than the filter gave (issue 17, stop 29)."""
+    filtered = [o["landmark"] for o in result.artifacts["filter"].data.get("observations", [])]
     labels = result.artifacts["locate"].data.get("key_frame_labels")
-    if isinstance(labels, list):
-        return [label for label in labels if isinstance(label, str)]
-    return [o["landmark"] for o in result.artifacts["filter"].data.get("observations", [])]
+    if isinstance(labels, list) and len(labels) == len(filtered):
+        return [
+            mine if isinstance(mine, str) else theirs
+            for mine, theirs in zip(labels, filtered, strict=True)
+        ]
+    return filtered
 
 
 def _level_fields(query: DatasetQuery, result: Location) -> dict:

@@ -270,11 +270,10 @@ def refine(
     start: Hypothesis, sightings: Sightings, p: RobustParams
 ) -> tuple[np.ndarray, CompassModel]:
     """Cauchy-loss least squares over (x, y) and the compass terms on the inliers (step 2)."""
-    z = sightings.xy[start.inlier]
-    theta = sightings.bearing_deg[start.inlier]
+    used = sightings.subset(start.inlier)
+    z, theta = used.xy, used.bearing_deg
     t_ref = reference_time(sightings.t_s)
     priors = p.compass_priors
-    used = sightings.subset(start.inlier)
     design = priors.design(used.t_s - t_ref, theta, used.turn_rate_deg_per_s)
     scales = priors.scales(p.sigma_deg)
 

@@ -289,14 +289,21 @@ def refine(
 def point_cost(xy, compass: CompassModel, build, penalty, sightings: Sightings, p) -> float:
     """The MSAC cost of one estimate, as the grid search scores a cell: sum_n min(r_n^2 +
     penalty_n, T^2) / sigma^2 over every sighting, plus the compass terms' priors."""
-    cell = int(np.argmin(np.sum((build.grid_xy - xy) ** 2, axis=1)))
     residual = wrap_deg(
         sightings.bearing_deg - bearings_deg(xy, sightings.xy) - error_of(compass, sightings)
     )
-    capped = np.minimum(residual**2 + penalty[cell], p.threshold_deg**2).sum() / p.sigma_deg**2
+    capped = (
+        np.minimum(residual**2 + penalty[nearest_cell(build, xy)], p.threshold_deg**2).sum()
+        / p.sigma_deg**2
+    )
     return float(
         capped + np.sum((compass.priors.scales(p.sigma_deg) * compass.terms) ** 2) / p.sigma_deg**2
     )
+
+
+def nearest_cell(build, xy) -> int:
+    """The build's grid cell whose centre is nearest xy."""
+    return int(np.argmin(np.sum((build.grid_xy - xy) ** 2, axis=1)))
 
 
 def error_of(compass: CompassModel, sightings: Sightings) -> np.ndarray:
@@ -485,12 +492,13 @@ class RobustLocator(Locator):
                 keep[drop] = False
                 if keep.sum() < p.min_inliers:
                     break
-                before_drop = before_drop or accepted
+                if before_drop is None:
+                    before_drop = accepted
                 hypothesis = Hypothesis(hypothesis.cell, hypothesis.xy, hypothesis.bias_deg,
                                         keep, float("nan"))  # fmt: skip
                 continue
             accepted = (xy, refined, hypothesis.inlier)
-            cell = int(np.argmin(np.sum((build.grid_xy - xy) ** 2, axis=1)))
+            cell = nearest_cell(build, xy)
             residual = wrap_deg(
                 sightings.bearing_deg
                 - bearings_deg(xy, sightings.xy)

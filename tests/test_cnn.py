@@ -10,6 +10,7 @@ from sweeploc_cli.vision import cnn_detector
 from sweeploc_cli.vision.cnn_augment import (
     AugmentConfig,
     classifier_crop,
+    cut_by_frame_edge,
     locator_sample,
     motion_blur,
     pyramid,
@@ -170,6 +171,52 @@ def test_classifier_crop_is_aligned_with_its_box():
     assert crop[:3].max() < 60 and crop[:, :7].max() < 60 and crop[:, -7:].max() < 60
     same = extract_crops(image, box[None], (32, 64), 0.25)[0]
     assert np.abs(crop.astype(int) - same.astype(int)).max() <= 2
+
+
+def test_a_frame_edge_cuts_the_board_as_extract_crops_reads_past_it():
+    image, box = _board_image()
+    rng = np.random.default_rng(3)
+    sides = set()
+    for _ in range(40):
+        cut, frame = cut_by_frame_edge(image, box, rng, AugmentConfig(min_cut_visible=0.5))
+        bounded = np.flatnonzero(np.isfinite(frame))
+        assert len(bounded) == 1
+        side = int(bounded[0])
+        sides.add(side)
+        edge = int(frame[side])
+        if side == 1:  # the top: rows above the edge repeat the edge row
+            assert 40 < edge <= 50 and (cut[:edge] == image[edge]).all()
+        elif side == 3:  # the bottom
+            assert 50 <= edge <= 58 and (cut[edge:] == image[edge - 1]).all()
+        elif side == 0:
+            assert 50 < edge <= 75 and (cut[:, :edge] == image[:, edge : edge + 1]).all()
+        else:
+            assert 75 <= edge <= 95 and (cut[:, edge:] == image[:, edge - 1 : edge]).all()
+    assert sides == {0, 1, 2, 3}
+
+
+def test_a_cut_crop_centres_on_the_board_left_in_the_frame():
+    image, box = _board_image()
+    image = image + np.random.default_rng(0).integers(0, 20, image.shape, np.uint8)  # texture
+    cut = AugmentConfig(
+        reference_width=160, perspective=0.0, rotate_deg=0.0, jitter=0.0, max_blur=0.0,
+        brightness=(1.0, 1.0), contrast=(1.0, 1.0), colour_gain=0.0, max_noise=0.0,
+        jpeg_probability=0.0, min_height=20, max_height=20, defocus_probability=0.0,
+        cut_probability=1.0,
+    )  # fmt: skip
+    for seed in range(8):
+        crop = classifier_crop(
+            pyramid(image, 3), box, np.random.default_rng(seed), cut, (32, 64), 0.25
+        )
+        # The box stops at the edge, so the crop is centred on the board's visible part ...
+        assert crop[12:20, 24:40].min() > 200
+        # ... and past the edge, in the margin, one row or column repeats.
+        grey = crop.astype(int).sum(2)
+        repeated = [
+            np.ptp(grey[:4], 0).max(), np.ptp(grey[-4:], 0).max(),
+            np.ptp(grey[:, :6], 1).max(), np.ptp(grey[:, -6:], 1).max(),
+        ]  # fmt: skip
+        assert min(repeated) <= 3
 
 
 def test_locator_sample_keeps_boxes_on_boards():

@@ -43,6 +43,10 @@ class AugmentConfig:
     max_noise: float = 6.0  # sensor noise std (grey levels)
     jpeg_probability: float = 0.5  # video compression: re-encode at a random JPEG quality
     resize: bool = True  # draw sweep-scale box heights; False: boards keep their photo size
+    # A near, high board runs out of the frame: with `cut_probability`, a frame edge (the top
+    # half of the time) cuts the board to `min_cut_visible`-0.9 of its extent.
+    cut_probability: float = 0.0
+    min_cut_visible: float = 0.4
 
 
 # Every random transform off (the paper's "w/o Data-Aug", Fig. 12): samples are the survey
@@ -50,7 +54,7 @@ class AugmentConfig:
 NO_AUGMENTATION = dict(
     min_height=1.0, max_height=1.0, max_blur=0.0, blur_probability=0.0, defocus_probability=0.0,
     perspective=0.0, rotate_deg=0.0, jitter=0.0, brightness=(1.0, 1.0), contrast=(1.0, 1.0),
-    colour_gain=0.0, max_noise=0.0, jpeg_probability=0.0, resize=False,
+    colour_gain=0.0, max_noise=0.0, jpeg_probability=0.0, resize=False, cut_probability=0.0,
 )  # fmt: skip
 
 
@@ -93,6 +97,37 @@ def random_homography(
     rotation = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
     target = (source + shift - centre) @ rotation.T + centre
     return cv2.getPerspectiveTransform(source, target.astype(np.float32)).astype(np.float64)
+
+
+def cut_by_frame_edge(
+    image: np.ndarray, box_xywh: np.ndarray, rng: np.random.Generator, config: AugmentConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """The image as a frame whose edge cuts the box: beyond the edge, the edge's row or
+    column repeats (what extract_crops reads past a frame's border). Also returns the
+    frame's extent (x0, y0, x1, y1), unbounded on the three other sides."""
+    x, y, w, h = (float(v) for v in box_xywh)
+    side = rng.choice(4, p=[0.5, 1 / 6, 1 / 6, 1 / 6])  # top, bottom, left, right
+    visible = rng.uniform(config.min_cut_visible, 0.9)
+    out = image.copy()
+    rows, cols = image.shape[:2]
+    frame = np.array([-np.inf, -np.inf, np.inf, np.inf])
+    if side == 0:
+        edge = int(np.clip(round(y + (1 - visible) * h), 0, rows - 1))
+        out[:edge] = image[edge]
+        frame[1] = edge
+    elif side == 1:
+        edge = int(np.clip(round(y + visible * h), 1, rows))
+        out[edge:] = image[edge - 1]
+        frame[3] = edge
+    elif side == 2:
+        edge = int(np.clip(round(x + (1 - visible) * w), 0, cols - 1))
+        out[:, :edge] = image[:, edge : edge + 1]
+        frame[0] = edge
+    else:
+        edge = int(np.clip(round(x + visible * w), 1, cols))
+        out[:, edge:] = image[:, edge - 1 : edge]
+        frame[2] = edge
+    return out, frame
 
 
 def warp_with_boxes(
@@ -241,8 +276,20 @@ def classifier_crop(
     homography = _translation(-origin[0], -origin[1]) @ warp @ to_sweep
     sweep, warped = warp_with_boxes(source, box_level[None], homography, size)
     sweep = degrade(sweep, rng, config, 1.0)
-    crop = extract_crops(sweep, jitter_boxes(warped, rng, config.jitter), size_hw, margin)[0]
+    boxes = jitter_boxes(warped, rng, config.jitter)
+    if config.cut_probability > 0 and rng.random() < config.cut_probability:
+        sweep, frame = cut_by_frame_edge(sweep, warped[0], rng, config)
+        boxes = _within(boxes, frame)  # a detector's box stops at the frame's edge
+    crop = extract_crops(sweep, boxes, size_hw, margin)[0]
     return photometric(crop, rng, config)
+
+
+def _within(boxes_xywh: np.ndarray, frame: np.ndarray) -> np.ndarray:
+    """The boxes cut to a frame's extent (x0, y0, x1, y1)."""
+    b = np.asarray(boxes_xywh, np.float64).reshape(-1, 4)
+    x0, y0 = np.maximum(b[:, 0], frame[0]), np.maximum(b[:, 1], frame[1])
+    x1, y1 = np.minimum(b[:, 0] + b[:, 2], frame[2]), np.minimum(b[:, 1] + b[:, 3], frame[3])
+    return np.stack([x0, y0, np.maximum(x1 - x0, 1), np.maximum(y1 - y0, 1)], 1).astype(np.float32)
 
 
 def random_background_box(

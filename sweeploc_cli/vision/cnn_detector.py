@@ -44,6 +44,7 @@ DEFAULT_PARAMS = {
     "crop_margin": 0.15,  # context added on each side of a box, share of its size
     "max_blur": 26.0,  # longest horizontal motion blur drawn, reference px (sweeps: <= 22)
     "jitter": 0.12,  # box error drawn for classifier crops, share of the box size
+    "cut_probability": 0.2,  # share of classifier crops cut by a frame edge (cnn_augment)
     "holdout": 0.0,  # share of survey photos held out to measure the classifier
     "locator_width": 24,
     "locator_canvas": [320, 256],  # training mosaic size (width, height), work px
@@ -58,13 +59,15 @@ DEFAULT_PARAMS = {
     # Optimizer steps, not epochs: an epoch is one pass over the survey's boxes, so a survey
     # with fewer boxes per landmark (the mall's 19 against the food plaza's 33) got half the
     # training at 30 epochs, and its crops were classified 80% right against 91% at 1,100
-    # steps (docs/detector-cnn.md).
-    "classifier_steps": 1100,
+    # steps; crops cut by a frame edge want 2,200 (docs/detector-cnn.md).
+    "classifier_steps": 2200,
     "classifier_batch": 128,
     "classifier_lr": 3e-3,
     "weight_decay": 5e-4,
     "label_smoothing": 0.05,
-    "background_share": 0.25,  # share of background crops in a classifier epoch
+    # Share of background crops in a classifier epoch: 0.25 let the classifier trained on
+    # cut crops take twice as much of a sweep's background for boards (docs/detector-cnn.md).
+    "background_share": 0.4,
 }
 DEFAULT_OPTIONS = {
     "weights": None,  # a cnn.pt to use instead of FOLDER/cnn.pt

@@ -166,6 +166,13 @@ class TwoStageCnn(LandmarkDetector):
         raise NotImplementedError
 
     def detect(self, frame_bgr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        boxes = self.board_boxes(frame_bgr)
+        if len(boxes) == 0:
+            return empty_detections(self.num_classes)
+        return boxes, self.classify(frame_bgr, boxes)
+
+    def board_boxes(self, frame_bgr: np.ndarray) -> np.ndarray:
+        """The locator's boxes (x, y, w, h) in the frame's pixels, before classification."""
         height, width = frame_bgr.shape[:2]
         scale = self.work_width / width
         size = (self.work_width, max(8, round(height * scale)))
@@ -182,10 +189,7 @@ class TwoStageCnn(LandmarkDetector):
         )
         keep = nms(boxes, scores, float(self.options["nms_iou"]))
         boxes = _clip(boxes[keep] / np.float32(scale), width, height)
-        boxes = boxes[(boxes[:, 2] >= 2) & (boxes[:, 3] >= 2)]
-        if len(boxes) == 0:
-            return empty_detections(self.num_classes)
-        return boxes.astype(np.float32), self.classify(frame_bgr, boxes)
+        return boxes[(boxes[:, 2] >= 2) & (boxes[:, 3] >= 2)].astype(np.float32)
 
     def classify(self, frame_bgr: np.ndarray, boxes_xywh: np.ndarray) -> np.ndarray:
         boxes = np.asarray(boxes_xywh, np.float32).reshape(-1, 4)

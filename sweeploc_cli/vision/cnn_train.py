@@ -275,6 +275,7 @@ def augment_config(params: dict) -> AugmentConfig:
         reference_width=int(params["reference_width"]),
         max_blur=float(params["max_blur"]),
         jitter=float(params["jitter"]),
+        cut_probability=float(params["cut_probability"]),
     )
 
 

@@ -125,8 +125,8 @@ def _near(box, board) -> bool:
     return x - w / 4 <= cx <= x + 1.25 * w and y - h / 4 <= cy <= y + 1.25 * h
 
 
-def trained_classifier(build: Path, landmark_ids: list[str], overrides: dict):
-    """A classifier trained on the build's survey with `overrides`; the built locator
+def trained_classifier(build: Path, landmark_ids: list[str], locator, overrides: dict):
+    """A classifier trained on the build's survey with `overrides`; the built `locator`
     mines its hard negatives."""
     from sweeploc_cli.vision import cnn_train
     from sweeploc_cli.vision.detector import NullProgress
@@ -139,10 +139,7 @@ def trained_classifier(build: Path, landmark_ids: list[str], overrides: dict):
     data = cnn_train.prepare_images(
         list(survey.images), params["reference_width"], params["work_width"]
     )
-    built = cnn_detector.load_weights_file(
-        detector_dir / cnn_detector.WEIGHTS_FILE, landmark_ids, {"engine": "torch"}
-    )
-    negatives = cnn_train.mine_hard_negatives(built.locator, data, params, NullProgress())
+    negatives = cnn_train.mine_hard_negatives(locator, data, params, NullProgress())
     model, metrics = cnn_train.train_classifier(
         data, negatives, len(landmark_ids), params, NullProgress()
     )
@@ -175,7 +172,10 @@ def main() -> int:
     for eval_dir, data_dir in zip(args.eval, args.data, strict=True):
         wanted = truth_key_frames(eval_dir, data_dir)
         parts.append(crops_of(data_dir, wanted, tuple(params["crop_size"]), params["crop_margin"]))
-    detector = cnn_detector.load(build / "detectors" / "cnn", ids)
+    # The torch networks: its locator finds the background boxes, its classifier is scored.
+    detector = cnn_detector.load_weights_file(
+        build / "detectors" / "cnn" / cnn_detector.WEIGHTS_FILE, ids, {"engine": "torch"}
+    )
     background = [
         crop
         for (eval_dir, data_dir) in zip(args.eval, args.data, strict=True)
@@ -190,12 +190,9 @@ def main() -> int:
     crops = np.concatenate([p[0] for p in parts])
     labels = np.array([ids.index(lm) for p in parts for lm in p[1]])
     thirds = np.concatenate([p[2] for p in parts])
+    classifier = detector.classifier
     if args.train is not None:
-        classifier = trained_classifier(build, ids, json.loads(args.train))
-    else:
-        classifier = cnn_detector.load_weights_file(
-            build / "detectors" / "cnn" / cnn_detector.WEIGHTS_FILE, ids, {"engine": "torch"}
-        ).classifier
+        classifier = trained_classifier(build, ids, detector.locator, json.loads(args.train))
     with torch.inference_mode():
         probs = torch.softmax(classifier(to_tensor(crops)), 1).numpy()
         rest = np.stack(background)
